@@ -1,0 +1,9 @@
+"""hoflow: text- and mesh-conditioned 3D hand-object interaction motion generation.
+
+An implementation of HO-Flow (an interaction-aware temporal VAE plus a masked autoregressive
+transformer with a flow-matching head). See README.md.
+"""
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

@@ -1,0 +1,5 @@
+import sys
+
+from hoflow.cli import main
+
+sys.exit(main())
