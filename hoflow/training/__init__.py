@@ -1,0 +1,11 @@
+"""Training infrastructure shared by the Inter-VAE and the flow model.
+
+* :mod:`.loop` — one ``Trainer`` for one CPU, one GPU, or many under ``torchrun`` (DDP)
+* :mod:`.checkpoint` — atomic, code-free checkpoints (``torch.load(weights_only=True)``)
+* :mod:`.optim` — AdamW with linear warm-up + cosine decay, and the EMA of weights
+* :mod:`.distributed` — process-group set-up and a step-indexed global batch sampler
+"""
+
+from hoflow.training.loop import TrainConfig, Trainer
+
+__all__ = ["TrainConfig", "Trainer"]
