@@ -1,0 +1,399 @@
+"""The canonical hand-object interaction ``Sequence`` and its ``.npz`` motion file.
+
+Every dataset loader produces a :class:`Sequence`; every consumer (store, models, metrics,
+viewer, ``hoflow generate``) takes one. Arrays are numpy; units are **metres** and seconds.
+
+Conventions
+-----------
+* **World frame**: hoflow keeps each dataset's own world frame (no axis swap) and records its
+  up axis in ``metadata["up_axis"]``: ``"z"`` for GRAB, GraspXL and the synthetic data,
+  ``None`` for DexYCB (poses are in the master-camera frame, not gravity-aligned) and for
+  OakInk (objects only, canonical frame). The models work object-relative, so any rigid world
+  frame is fine; :func:`hoflow.data.preprocess.relative_to_first_object_frame` removes it.
+* **Object**: canonical mesh ``object.vertices`` (V,3) float32 / ``object.faces`` (F,3) int64
+  in the object frame, ``object.points`` (1024,3) float32 surface samples in the same frame,
+  and ``object_pose`` (N,4,4) float32 **world-from-object**: ``p_world = R @ p_obj + t``.
+* **Hands**: ``hands`` maps ``"right"`` / ``"left"`` to :class:`HandParams` holding MANO-convention
+  parameters per frame: ``global_orient`` (N,3) axis-angle, ``hand_pose`` (N,45) axis-angle of the
+  15 finger joints in MANO order, ``transl`` (N,3) m, ``betas`` (10,). The hand rotates about its
+  rest wrist joint J0, then ``transl`` is added (smplx ``transl`` semantics). Loaders normalise to
+  ``flat_hand_mean=True`` (``hand_pose`` is absolute w.r.t. the flat hand, the
+  :class:`hoflow.hands.HandModel` convention) and ``pca_expanded=True`` (full 45-D, no PCA).
+  ``rest_wrist`` (3,) optionally records J0 of the model the ``transl`` was fitted for (e.g.
+  MANO's zero-beta J0 for GraspXL); :meth:`Sequence.hand_output` then shifts ``transl`` so the
+  *wrist position* is preserved on a hand model with a different J0 (e.g. the built-in hand).
+* **Contact**: ``HandParams.contact`` optional (N,) bool, "this hand touches the object".
+
+Motion file (``.npz``, ``format_version`` 1)
+-------------------------------------------
+Written atomically by :meth:`Sequence.save`; read by :meth:`Sequence.load` with
+``allow_pickle=False`` (a motion file from someone else can never execute code). Strings are
+numpy unicode arrays, booleans 0-d bool arrays, metadata a JSON string. ``<s>`` is a hand side.
+
+| key | dtype | shape | meaning |
+|---|---|---|---|
+| `format_version` | int64 | () | 1; newer versions are refused ("written by a newer hoflow") |
+| `fps` | float64 | () | frames per second |
+| `text` | unicode | () | text prompt, e.g. "lift the mug" |
+| `object_name` | unicode | () | object name |
+| `object_vertices` | float32 | (V,3) | canonical object mesh vertices, metres, object frame |
+| `object_faces` | int64 | (F,3) | triangle indices into `object_vertices` |
+| `object_points` | float32 | (P,3) | surface samples (P = 1024 by default), object frame |
+| `object_pose` | float32 | (N,4,4) | world-from-object rigid transform per frame |
+| `hands` | unicode | (H,) | present hand sides, subset of ["right", "left"] |
+| `<s>_global_orient` | float32 | (N,3) | wrist axis-angle, world frame |
+| `<s>_hand_pose` | float32 | (N,45) | finger axis-angle, 15 joints x 3, MANO order |
+| `<s>_transl` | float32 | (N,3) | MANO transl, metres |
+| `<s>_betas` | float32 | (10,) | MANO shape coefficients |
+| `<s>_flat_hand_mean` | bool | () | True: `hand_pose` absolute w.r.t. the flat hand |
+| `<s>_pca_expanded` | bool | () | True: `hand_pose` is full 45-D axis-angle |
+| `<s>_hand_model` | unicode | () | "mano" or "builtin": the model the params were made for |
+| `<s>_rest_wrist` | float32 | (3,) | optional: J0 the `transl` refers to |
+| `<s>_contact` | bool | (N,) | optional: per-frame hand-object contact |
+| `metadata` | unicode | () | JSON object: dataset, source file, split, up_axis, provenance |
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoflow.errors import InputError
+
+FORMAT_VERSION = 1
+HAND_SIDES = ("right", "left")
+HAND_MODELS = ("mano", "builtin")
+NUM_OBJECT_POINTS = 1024
+_RIGID_TOL = 1e-3  # float32 poses composed over many frames stay well inside this
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _as(arr: Any, dtype, source: str, name: str, shape: tuple) -> np.ndarray:
+    """Convert to ``dtype`` and check ``shape`` (None = any size) and finiteness."""
+    try:
+        a = np.asarray(arr, dtype=dtype)
+    except (TypeError, ValueError) as e:
+        raise InputError(source, name, f"a numeric array of shape {_fmt(shape)}", got=str(e))
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        raise InputError(source, name, f"shape {_fmt(shape)}", got=tuple(a.shape))
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        raise InputError(source, name, "finite values", got=f"{int((~np.isfinite(a)).sum())} NaN/inf")
+    return a
+
+
+def _fmt(shape: tuple) -> str:
+    return "(" + ",".join("N" if s is None else str(s) for s in shape) + ")"
+
+
+def sample_surface_points(vertices: np.ndarray, faces: np.ndarray, n: int = NUM_OBJECT_POINTS,
+                          seed: int = 0) -> np.ndarray:
+    """Area-weighted uniform surface samples (n,3) float32, deterministic given ``seed``.
+
+    Args: vertices (V,3) metres, faces (F,3) int. A mesh with zero area falls back to vertices.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    rng = np.random.default_rng(seed)
+    tri = v[f] if len(f) else np.zeros((0, 3, 3))
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if len(f) == 0 or area.sum() <= 0:
+        return v[rng.integers(0, len(v), n)].astype(np.float32)
+    idx = rng.choice(len(f), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)  # uniform barycentric sampling of a triangle
+    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return np.einsum("nk,nkd->nd", w, tri[idx]).astype(np.float32)
+
+
+def check_rigid(poses: np.ndarray, source: str = "sequence", name: str = "object_pose",
+                tol: float = _RIGID_TOL) -> None:
+    """Raise InputError unless every (4,4) in ``poses`` (N,4,4) is a proper rigid transform."""
+    R = poses[:, :3, :3].astype(np.float64)
+    orth = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    last = np.abs(poses[:, 3] - np.array([0, 0, 0, 1])).max(axis=1)
+    bad = np.nonzero((orth > tol) | (np.abs(det - 1) > tol) | (last > 1e-6))[0]
+    if len(bad):
+        i = int(bad[0])
+        raise InputError(source, f"{name}[{i}]", "a rigid transform (R^T R = I, det R = +1, "
+                         "last row 0 0 0 1)", got=f"|R^T R - I| = {orth[i]:.2g}, det = "
+                         f"{det[i]:.4g}, last row {poses[i, 3].tolist()} ({len(bad)} bad frames)")
+
+
+# --------------------------------------------------------------------------- dataclasses
+
+@dataclass
+class ObjectInfo:
+    """The manipulated object in its canonical frame: name, mesh (metres), surface points."""
+
+    name: str
+    vertices: np.ndarray   # (V,3) float32
+    faces: np.ndarray      # (F,3) int64
+    points: np.ndarray     # (P,3) float32, P = 1024 by default
+
+    @classmethod
+    def from_mesh(cls, name: str, vertices, faces, num_points: int = NUM_OBJECT_POINTS,
+                  seed: int = 0) -> "ObjectInfo":
+        """Build with ``num_points`` seeded surface samples."""
+        v = np.asarray(vertices, np.float32)
+        f = np.asarray(faces, np.int64)
+        return cls(name, v, f, sample_surface_points(v, f, num_points, seed))
+
+    def validate(self, source: str = "object") -> None:
+        self.vertices = _as(self.vertices, np.float32, source, "object.vertices", (None, 3))
+        self.faces = _as(self.faces, np.int64, source, "object.faces", (None, 3))
+        self.points = _as(self.points, np.float32, source, "object.points", (None, 3))
+        if len(self.vertices) == 0 or len(self.points) == 0:
+            raise InputError(source, "object", "a non-empty mesh and point set",
+                             got=f"{len(self.vertices)} vertices, {len(self.points)} points")
+        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(self.vertices)):
+            raise InputError(source, "object.faces", f"indices in [0, {len(self.vertices)})",
+                             got=f"[{self.faces.min()}, {self.faces.max()}]")
+
+
+@dataclass
+class HandParams:
+    """MANO-convention parameters of one hand over N frames (see the module docstring)."""
+
+    global_orient: np.ndarray  # (N,3) axis-angle
+    hand_pose: np.ndarray      # (N,45) axis-angle, 15 finger joints
+    transl: np.ndarray         # (N,3) metres
+    betas: np.ndarray = field(default_factory=lambda: np.zeros(10, np.float32))  # (10,)
+    flat_hand_mean: bool = True
+    pca_expanded: bool = True
+    hand_model: str = "mano"
+    rest_wrist: np.ndarray | None = None  # (3,) J0 that transl refers to
+    contact: np.ndarray | None = None     # (N,) bool
+
+    @property
+    def num_frames(self) -> int:
+        return int(np.shape(self.global_orient)[0])
+
+    def validate(self, n: int, source: str = "sequence", side: str = "hand") -> None:
+        self.global_orient = _as(self.global_orient, np.float32, source, f"{side}.global_orient", (n, 3))
+        self.hand_pose = _as(self.hand_pose, np.float32, source, f"{side}.hand_pose", (n, 45))
+        self.transl = _as(self.transl, np.float32, source, f"{side}.transl", (n, 3))
+        self.betas = _as(self.betas, np.float32, source, f"{side}.betas", (10,))
+        if self.rest_wrist is not None:
+            self.rest_wrist = _as(self.rest_wrist, np.float32, source, f"{side}.rest_wrist", (3,))
+        if self.contact is not None:
+            self.contact = _as(self.contact, bool, source, f"{side}.contact", (n,))
+        if self.hand_model not in HAND_MODELS:
+            raise InputError(source, f"{side}.hand_model", f"one of {HAND_MODELS}",
+                             got=repr(self.hand_model))
+        self.flat_hand_mean, self.pca_expanded = bool(self.flat_hand_mean), bool(self.pca_expanded)
+        if not self.pca_expanded:
+            raise InputError(source, f"{side}.pca_expanded", "True (hand_pose must be the full "
+                             "45-D axis-angle; expand PCA coefficients at load time)", got=False)
+
+    def take(self, idx) -> "HandParams":
+        """Frames ``idx`` (slice or index array) of every per-frame field."""
+        return replace(self, global_orient=self.global_orient[idx], hand_pose=self.hand_pose[idx],
+                       transl=self.transl[idx],
+                       contact=None if self.contact is None else self.contact[idx])
+
+
+@dataclass
+class Sequence:
+    """One hand-object interaction clip. N = number of frames. See the module docstring."""
+
+    fps: float
+    text: str
+    object: ObjectInfo
+    object_pose: np.ndarray                        # (N,4,4) float32 world-from-object
+    hands: dict[str, HandParams] = field(default_factory=dict)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    @property
+    def num_frames(self) -> int:
+        return int(self.object_pose.shape[0])
+
+    def validate(self) -> "Sequence":
+        """Check shapes, finiteness, rigidity and frame counts; coerce canonical dtypes."""
+        src = str(self.metadata.get("source", "sequence")) if isinstance(self.metadata, dict) else "sequence"
+        if not isinstance(self.metadata, dict):
+            raise InputError(src, "metadata", "a dict", got=type(self.metadata).__name__)
+        try:
+            self.fps = float(self.fps)
+        except (TypeError, ValueError):
+            raise InputError(src, "fps", "a positive number", got=repr(self.fps))
+        if not np.isfinite(self.fps) or self.fps <= 0:
+            raise InputError(src, "fps", "a positive number", got=self.fps)
+        if not isinstance(self.text, str):
+            raise InputError(src, "text", "a string", got=type(self.text).__name__)
+        self.object.validate(src)
+        self.object_pose = _as(self.object_pose, np.float32, src, "object_pose", (None, 4, 4))
+        n = self.num_frames
+        if n == 0:
+            raise InputError(src, "object_pose", "at least one frame", got=0)
+        check_rigid(self.object_pose, src)
+        for side in list(self.hands):
+            if side not in HAND_SIDES:
+                raise InputError(src, "hands", f"sides among {HAND_SIDES}", got=repr(side))
+            h = self.hands[side]
+            if h.num_frames != n:
+                raise InputError(src, f"{side}.global_orient", f"{n} frames (as object_pose)",
+                                 got=h.num_frames)
+            h.validate(n, src, side)
+        self.hands = {s: self.hands[s] for s in HAND_SIDES if s in self.hands}
+        return self
+
+    # ------------------------------------------------------------------ conveniences
+    def slice(self, frames) -> "Sequence":
+        """A new Sequence with frames ``frames`` (slice, index array or bool mask)."""
+        if isinstance(frames, slice):
+            idx = np.arange(self.num_frames)[frames]
+        else:
+            idx = np.asarray(frames)
+            idx = np.nonzero(idx)[0] if idx.dtype == bool else idx.astype(np.int64)
+        if len(idx) == 0:
+            raise InputError(self.metadata.get("source", "sequence"), "frames",
+                             "a non-empty frame selection", got="0 frames")
+        return replace(self, object_pose=self.object_pose[idx],
+                       hands={s: h.take(idx) for s, h in self.hands.items()},
+                       metadata=dict(self.metadata))
+
+    def with_fps(self, fps: float) -> "Sequence":
+        """Resampled to ``fps`` (phase 0; slerp for a fractional ratio). See preprocess.resample."""
+        from hoflow.data.preprocess import resample
+        return resample(self, fps)[0]
+
+    def object_world_points(self, points: np.ndarray | None = None) -> np.ndarray:
+        """Object points in the world per frame: (N,P,3) float32 (default ``object.points``)."""
+        p = self.object.points if points is None else np.asarray(points, np.float32)
+        R, t = self.object_pose[:, :3, :3], self.object_pose[:, :3, 3]
+        return (np.einsum("nij,pj->npi", R, p) + t[:, None]).astype(np.float32)
+
+    def hand_output(self, hand_model, side: str = "right", device=None):
+        """Run ``hand_model`` (a HandModel) over all frames -> HandOutput ((N,V,3) vertices ...).
+
+        If ``rest_wrist`` is recorded, ``transl`` is shifted by ``rest_wrist - model J0`` so the
+        wrist lands where the data put it even when the model's rest wrist differs.
+        """
+        import torch
+
+        if side not in self.hands:
+            raise InputError(self.metadata.get("source", "sequence"), "hands",
+                             f"a '{side}' hand", got=list(self.hands))
+        h = self.hands[side]
+        if not h.flat_hand_mean:
+            raise InputError(self.metadata.get("source", "sequence"), f"{side}.flat_hand_mean",
+                             "True (add hands_mean to hand_pose first)", got=False)
+        dev = torch.device(device) if device is not None else hand_model.rest_joints.device
+        transl = torch.as_tensor(h.transl, device=dev)
+        if h.rest_wrist is not None:
+            transl = transl + torch.as_tensor(h.rest_wrist, device=dev) - hand_model.rest_joints[0].to(dev)
+        n = self.num_frames
+        return hand_model(torch.as_tensor(h.global_orient, device=dev),
+                          torch.as_tensor(h.hand_pose, device=dev), transl,
+                          torch.as_tensor(h.betas, device=dev).expand(n, 10))
+
+    def hand_vertices(self, hand_model, side: str = "right", device=None):
+        """(N,V,3) torch tensor of hand vertices in the world frame, metres."""
+        return self.hand_output(hand_model, side, device).vertices
+
+    # ------------------------------------------------------------------ motion file
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The motion-file key -> array dict (see the module docstring's table)."""
+        src = self.metadata.get("source", "sequence")
+        try:
+            meta = json.dumps(self.metadata, sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise InputError(src, "metadata", "JSON-serialisable values", got=str(e))
+        out = {
+            "format_version": np.array(FORMAT_VERSION, np.int64),
+            "fps": np.array(self.fps, np.float64),
+            "text": np.array(self.text, dtype=np.str_),
+            "object_name": np.array(self.object.name, dtype=np.str_),
+            "object_vertices": self.object.vertices, "object_faces": self.object.faces,
+            "object_points": self.object.points, "object_pose": self.object_pose,
+            "hands": np.array(list(self.hands), dtype="<U5").reshape(-1),
+            "metadata": np.array(meta, dtype=np.str_),
+        }
+        for s, h in self.hands.items():
+            out.update({f"{s}_global_orient": h.global_orient, f"{s}_hand_pose": h.hand_pose,
+                        f"{s}_transl": h.transl, f"{s}_betas": h.betas,
+                        f"{s}_flat_hand_mean": np.array(h.flat_hand_mean),
+                        f"{s}_pca_expanded": np.array(h.pca_expanded),
+                        f"{s}_hand_model": np.array(h.hand_model, dtype=np.str_)})
+            if h.rest_wrist is not None:
+                out[f"{s}_rest_wrist"] = h.rest_wrist
+            if h.contact is not None:
+                out[f"{s}_contact"] = h.contact
+        return out
+
+    @classmethod
+    def from_arrays(cls, z, source: str = "motion file") -> "Sequence":
+        """Inverse of :meth:`to_arrays` (``z``: a mapping such as an open NpzFile)."""
+        keys = set(z.keys())
+
+        def get(k):
+            if k not in keys:
+                raise InputError(source, k, "this key (a hoflow motion file)", got="missing")
+            return z[k]
+
+        ver = int(get("format_version"))
+        if ver > FORMAT_VERSION:
+            raise InputError(source, "format_version", f"<= {FORMAT_VERSION}", got=f"{ver} "
+                             "(written by a newer hoflow; upgrade hoflow to read it)")
+        if ver < 1:
+            raise InputError(source, "format_version", "1", got=ver)
+        try:
+            meta = json.loads(str(get("metadata")))
+        except json.JSONDecodeError as e:
+            raise InputError(source, "metadata", "a JSON object", got=str(e))
+        hands = {}
+        for s in [str(x) for x in get("hands")]:
+            hands[s] = HandParams(
+                global_orient=get(f"{s}_global_orient"), hand_pose=get(f"{s}_hand_pose"),
+                transl=get(f"{s}_transl"), betas=get(f"{s}_betas"),
+                flat_hand_mean=bool(get(f"{s}_flat_hand_mean")),
+                pca_expanded=bool(get(f"{s}_pca_expanded")),
+                hand_model=str(get(f"{s}_hand_model")),
+                rest_wrist=z[f"{s}_rest_wrist"] if f"{s}_rest_wrist" in keys else None,
+                contact=z[f"{s}_contact"] if f"{s}_contact" in keys else None)
+        obj = ObjectInfo(str(get("object_name")), get("object_vertices"), get("object_faces"),
+                         get("object_points"))
+        return cls(fps=float(get("fps")), text=str(get("text")), object=obj,
+                   object_pose=get("object_pose"), hands=hands, metadata=meta)
+
+    def save(self, path: str | os.PathLike, force: bool = False) -> Path:
+        """Write the motion file atomically; refuse to overwrite unless ``force``."""
+        from hoflow.utils.io import atomic_save_npz
+        return atomic_save_npz(path, self.to_arrays(), force=force)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Sequence":
+        """Read a motion file (never unpickles: ``allow_pickle=False``)."""
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(p, None, "an existing hoflow motion file (.npz)", got="no such file")
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                return cls.from_arrays(z, source=str(p))
+        except InputError:
+            raise
+        except ValueError as e:  # object arrays need pickle: refuse them
+            raise InputError(p, None, "a hoflow motion file without pickled objects", got=str(e))
+        except (OSError, EOFError) as e:
+            raise InputError(p, None, "a readable .npz motion file", got=str(e))
+
+
+def save_motion(seq: Sequence, path: str | os.PathLike, force: bool = False) -> Path:
+    """Module-level alias of :meth:`Sequence.save`."""
+    return seq.save(path, force=force)
+
+
+def load_motion(path: str | os.PathLike) -> Sequence:
+    """Module-level alias of :meth:`Sequence.load`."""
+    return Sequence.load(path)
