@@ -291,12 +291,15 @@ class Sequence:
                              "True (add hands_mean to hand_pose first)", got=False)
         dev = torch.device(device) if device is not None else hand_model.rest_joints.device
         transl = torch.as_tensor(h.transl, device=dev)
+        betas = torch.as_tensor(h.betas, device=dev)[None]
         if h.rest_wrist is not None:
-            transl = transl + torch.as_tensor(h.rest_wrist, device=dev) - hand_model.rest_joints[0].to(dev)
+            # the model's own J0 for these betas: wrist of a zero pose with zero transl
+            z3 = torch.zeros(1, 3, device=dev)
+            j0 = hand_model(z3, torch.zeros(1, 45, device=dev), z3, betas).joints[0, 0]
+            transl = transl + torch.as_tensor(h.rest_wrist, device=dev) - j0
         n = self.num_frames
         return hand_model(torch.as_tensor(h.global_orient, device=dev),
-                          torch.as_tensor(h.hand_pose, device=dev), transl,
-                          torch.as_tensor(h.betas, device=dev).expand(n, 10))
+                          torch.as_tensor(h.hand_pose, device=dev), transl, betas.expand(n, 10))
 
     def hand_vertices(self, hand_model, side: str = "right", device=None):
         """(N,V,3) torch tensor of hand vertices in the world frame, metres."""
