@@ -1,0 +1,200 @@
+"""``hoflow data prepare``: convert a dataset ONCE into a sharded memory-mapped store.
+
+Sources (``--dataset``):
+
+* ``grab | dexycb | oakink | graspxl``: the real dataset loaders,
+  ``hoflow.data.LOADERS[name](root, split, **opts)``, which apply the dataset's own protocol
+  (trimming, fps, split). ``--opt KEY=VALUE`` passes loader options (e.g. ``max_files=1000``).
+* ``synthetic``: any folder of hoflow motion files (``.npz``), e.g. from ``hoflow data synth``.
+  A split's files are, in this order of preference: the entries of ``manifest.json`` whose
+  ``split`` matches; the files under ``ROOT/<split>/``; otherwise every file goes to ``train``.
+  Listing is cheap, so ``--workers`` converts in parallel and ``--resume`` skips done files
+  without reading them. (For the real loaders a resume re-iterates the skipped sequences.)
+
+Sequences longer than ``--frames`` are truncated, shorter ones padded by repeating the last
+frame (``length`` keeps the valid count). Default frames: the dataset protocol's
+(``hoflow.data.splits.PROTOCOLS``: 160; 96 for DexYCB), 160 for synthetic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import multiprocessing as mp
+import os
+import sys
+from pathlib import Path
+from typing import Iterator
+
+from hoflow.errors import InputError
+
+EXAMPLES = """examples:
+  hoflow data prepare --dataset synthetic --root data/synth --out data/store
+  hoflow data prepare --dataset graspxl --root ~/GraspXL --out data/graspxl --workers 2
+  hoflow data prepare --dataset grab --root ~/GRAB --out data/grab --frames 160
+  hoflow data prepare --dataset graspxl --root ~/GraspXL --out data/graspxl --resume
+"""
+
+DATASETS = ("grab", "dexycb", "oakink", "graspxl", "synthetic")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", required=True, choices=DATASETS, help="source dataset kind")
+    p.add_argument("--root", required=True, help="dataset root folder (synthetic: a folder of "
+                   "motion files, optionally with manifest.json)")
+    p.add_argument("--out", required=True, help="store folder to create")
+    p.add_argument("--frames", type=int, default=None,
+                   help="fixed length F (pad by repeating the last frame / truncate); "
+                   "default: the dataset protocol's (160; DexYCB 96)")
+    p.add_argument("--shard-size", type=int, default=4096, help="sequences per shard (4096)")
+    p.add_argument("--splits", default="train,test", help="comma-separated splits (train,test)")
+    p.add_argument("--workers", type=int, default=0,
+                   help="parallel conversion processes for synthetic/folder sources (0: none)")
+    p.add_argument("--limit", type=int, default=None, help="at most this many sequences per split")
+    p.add_argument("--no-bps", action="store_true", help="do not compute per-object BPS codes")
+    p.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="loader option for real datasets (repeatable; VALUE parsed as JSON if possible)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--force", action="store_true", help="overwrite an existing store")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted prepare from its last complete shard")
+
+
+# ------------------------------------------------------------------------- folder sources
+def list_motion_files(root: str | os.PathLike, split: str) -> list[Path]:
+    """The motion files of ``split`` in a folder (see the module docstring), sorted."""
+    root = Path(root)
+    man = root / "manifest.json"
+    if man.is_file():
+        try:
+            data = json.loads(man.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as e:
+            raise InputError(man, None, "valid JSON", got=str(e)) from None
+        entries = data.get("sequences", data.get("files", [])) if isinstance(data, dict) else data
+        if not isinstance(entries, list):
+            raise InputError(man, "sequences", "a list of file names or {path, split} entries",
+                             got=type(entries).__name__)
+        items = [(e, None) if isinstance(e, str) else (e.get("path") or e.get("file"), e.get("split"))
+                 for e in entries]
+        if any(s is not None for _, s in items):
+            return [root / f for f, s in items if s == split]
+        if split == "train":
+            return [root / f for f, _ in items]
+        return []
+    if (root / split).is_dir():
+        return sorted((root / split).rglob("*.npz"))
+    if split == "train":
+        return sorted(f for f in root.rglob("*.npz") if not f.name.startswith("."))
+    return []
+
+
+def _load_record(path: str):
+    from hoflow.data.sequence import Sequence
+    from hoflow.data.store import record_from_sequence
+    return record_from_sequence(Sequence.load(path))
+
+
+def iter_records(args, split: str, skip: int) -> tuple[Iterator[dict], int | None]:
+    """(records of ``split`` after the first ``skip``, total count if known)."""
+    from hoflow.data.store import record_from_sequence
+    limit = args.limit
+    if args.dataset == "synthetic":
+        files = list_motion_files(args.root, split)[:limit]
+        todo = [str(f) for f in files[skip:]]
+        if args.workers and args.workers > 1 and len(todo) > 1:
+            pool = mp.get_context("spawn").Pool(args.workers)
+
+            def gen():
+                try:
+                    yield from pool.imap(_load_record, todo, chunksize=16)
+                finally:
+                    pool.terminate()
+            return gen(), len(files)
+        return (map(_load_record, todo)), len(files)
+    from hoflow.data import LOADERS
+    seqs = LOADERS[args.dataset](args.root, split, **_loader_opts(args.opt))
+    seqs = itertools.islice(seqs, skip, limit)  # deterministic order: skip what is committed
+    return map(record_from_sequence, seqs), limit
+
+
+def _loader_opts(opts: list[str]) -> dict:
+    out = {}
+    for o in opts:
+        if "=" not in o:
+            raise InputError("--opt", None, "KEY=VALUE", got=repr(o))
+        k, v = o.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _default_frames(dataset: str) -> int:
+    if dataset == "synthetic":
+        return 160
+    from hoflow.data.splits import PROTOCOLS
+    return PROTOCOLS[dataset].max_frames
+
+
+def _check_root(args) -> None:
+    root = Path(args.root).expanduser()
+    if not root.is_dir():
+        raise InputError("--root", None, f"an existing {args.dataset} dataset folder",
+                         got=f"{root} (no such folder)")
+    if args.dataset == "synthetic" and not (root / "manifest.json").is_file() \
+            and next(root.rglob("*.npz"), None) is None:
+        raise InputError(root, None, "a folder of hoflow motion files (*.npz) or a "
+                         "manifest.json", got="no .npz files")
+
+
+# ---------------------------------------------------------------------------------- run
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from hoflow import __version__
+    from hoflow.data.store import StoreWriter
+
+    _check_root(args)
+    args.root = str(Path(args.root).expanduser().resolve())
+    frames = args.frames or _default_frames(args.dataset)
+    splits = [s for s in args.splits.split(",") if s]
+    out = Path(args.out)
+    if args.resume and (out / "store.json").is_file():
+        from hoflow.data.store import read_info
+        info = read_info(out)
+        was = info.get("provenance", {}).get("source_root")
+        if was and was != args.root:
+            raise InputError(out / "store.json", "provenance.source_root",
+                             f"{args.root} to resume this store", got=was)
+        if info.get("status") == "complete":
+            print(f"{out}: already complete ({_summary(info)}); nothing to resume")
+            return 0
+    provenance = {"source_root": args.root, "hoflow_version": __version__,
+                  "command": "hoflow data prepare " + " ".join(sys.argv[3:] if sys.argv[1:3] == [
+                      "data", "prepare"] else sys.argv[1:]),
+                  "options": {"splits": splits, "limit": args.limit, "opts": args.opt}}
+    writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
+                         force=args.force, resume=args.resume, provenance=provenance,
+                         bps_fn=False if args.no_bps else None)
+    if writer.bps_fn is None and not args.no_bps:
+        print("warning: hoflow.geometry.bps unavailable; the store has no BPS codes", file=sys.stderr)
+    for split in splits:
+        skip = writer.committed(split)
+        writer.ensure_split(split)
+        records, total = iter_records(args, split, skip)
+        with tqdm(records, total=None if total is None else max(total - skip, 0),
+                  desc=f"prepare {split}", unit="seq", dynamic_ncols=True) as bar:
+            for rec in bar:
+                writer.add(split, rec)
+        writer.flush(split)
+    writer.close()
+    print(f"wrote {out}: {_summary(writer.info)}")
+    return 0
+
+
+def _summary(info: dict) -> str:
+    parts = [f"{k} {v['count']}" for k, v in info["splits"].items()]
+    return (", ".join(parts) + f" sequences; {info['num_objects']} objects, "
+            f"{info['num_prompts']} prompts, {len(info['shards'])} shards, F={info['frames']}")

@@ -1,0 +1,356 @@
+"""The sharded, memory-mapped data store that training reads (one folder per prepared dataset).
+
+Why: GraspXL has > 5 million sequences; opening one motion file per item in the training loop
+is I/O- and pickle-bound. ``hoflow data prepare`` converts a dataset ONCE into fixed-length,
+padded ``.npy`` arrays that are memory-mapped (``np.load(mmap_mode='r')``): an item is a few
+zero-copy slices, and the OS page cache does the rest.
+
+Layout::
+
+    STORE/
+      store.json                        the only source of truth (rewritten atomically)
+      splits/<split>/shard-00000/       one folder per shard (``shard_size`` sequences, last one
+        <field>.npy                     shorter); each field one array (count, *tail)
+        prompts.json                    prompt-table rows first seen in this shard
+        meta.json                       per-sequence metadata dicts (read only on demand)
+        objects/                        object-table rows first seen in this shard:
+          index.json                    [{"name", "hash"}] per object
+          points.npy (K,1024,3) f32     canonical surface points (metres, object frame)
+          bps.npy    (K,4096)   f32     BPS code of those points, computed ONCE per object
+          vertices.npy (sumV,3) f32, vertex_offsets.npy (K+1,) i64   ragged canonical meshes
+          faces.npy (sumF,3) i32 (local to its object), face_offsets.npy (K+1,) i64
+      splits/<split>/extra/<name>.npy   per-sequence arrays added later (``Store.add_array``),
+                                        e.g. latent token targets written by ``hoflow encode``
+
+Per-sequence fields (F = ``frames``, 160 by the HO-Flow protocol; 96 for DexYCB):
+
+    length (), int32              valid frames before padding (min(N, F)); frames >= length
+                                  repeat the last valid frame (padding protocol of the paper)
+    num_frames (), int32          frames of the source sequence (N may exceed F: truncated)
+    fps (), float32               frames per second
+    object_id (), prompt_id (), convention_id (), int32   rows of the tables below
+    object_rot (F,3,3), object_transl (F,3), float32      world-from-object pose (metres)
+    {right,left}_present (), bool
+    {right,left}_global_orient (F,3), _hand_pose (F,45), _transl (F,3), _betas (10,), float32
+                                  MANO-convention parameters; zeros where the hand is absent
+    {right,left}_contact (F,), bool   per-frame hand-object contact (False where not given)
+
+``convention_id`` indexes ``store.json["conventions"]``: deduplicated per-hand flags of
+:class:`hoflow.data.sequence.HandParams` (flat_hand_mean, pca_expanded, hand_model, rest_wrist,
+has_contact), so consumers can interpret the parameters. The per-frame validity mask is
+``arange(F) < length`` (:class:`hoflow.data.torch_dataset.StoreDataset` provides it as
+``valid_mask``).
+Rotation is kept as a full 3x3 (not 6D/9D) so ``Split.sequence(i)`` reconstructs the source
+pose exactly; 6D is one slice away (``object_rot[..., :, :2]``).
+
+Atomicity and resume: a shard is written into ``.tmp-*`` inside its split folder, fsynced, then
+renamed into place, and only then is it registered in ``store.json`` (atomic replace). Anything
+not listed in store.json (temp folders, a shard renamed just before a crash) is invisible to
+readers and deleted by ``--resume``, which continues from the last committed shard. Object and
+prompt ids are assigned in order of first appearance, so a resumed run reproduces an
+uninterrupted one exactly, given a loader that yields sequences in a deterministic order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from hoflow.errors import InputError, OutputExistsError
+from hoflow.utils.io import atomic_write_text
+
+FORMAT = "hoflow-store"
+FORMAT_VERSION = 1
+SIDES = ("right", "left")
+OBJECT_POINTS = 1024
+TABLE_FIELDS = ("object_id", "prompt_id", "convention_id")
+__all__ = ["Store", "Split", "ObjectTable", "StoreWriter", "ObjectEntry", "field_spec",
+           "pad_frames", "read_info", "record_from_sequence", "FORMAT_VERSION"]
+
+
+def field_spec(frames: int) -> dict[str, dict]:
+    """Schema of the per-sequence fields: name -> {dtype, shape (per sequence), per_frame}."""
+    spec = {
+        "length": ("int32", (), False), "num_frames": ("int32", (), False),
+        "fps": ("float32", (), False), "object_id": ("int32", (), False),
+        "prompt_id": ("int32", (), False), "convention_id": ("int32", (), False),
+        "object_rot": ("float32", (frames, 3, 3), True),
+        "object_transl": ("float32", (frames, 3), True),
+    }
+    for s in SIDES:
+        spec[f"{s}_present"] = ("bool", (), False)
+        spec[f"{s}_global_orient"] = ("float32", (frames, 3), True)
+        spec[f"{s}_hand_pose"] = ("float32", (frames, 45), True)
+        spec[f"{s}_transl"] = ("float32", (frames, 3), True)
+        spec[f"{s}_betas"] = ("float32", (10,), False)
+        spec[f"{s}_contact"] = ("bool", (frames,), True)
+    return {k: {"dtype": d, "shape": list(sh), "per_frame": pf} for k, (d, sh, pf) in spec.items()}
+
+
+def pad_frames(a: np.ndarray, frames: int) -> np.ndarray:
+    """(N, ...) -> (frames, ...): truncate, or pad by repeating the last frame (zeros if N=0)."""
+    a = np.asarray(a)
+    n = a.shape[0]
+    if n == 0:
+        return np.zeros((frames,) + a.shape[1:], a.dtype)
+    return a[np.minimum(np.arange(frames), n - 1)]
+
+
+def read_info(path: str | os.PathLike) -> dict:
+    """Parse and validate ``store.json`` of the store at ``path``."""
+    f = Path(path) / "store.json"
+    if not f.is_file():
+        raise InputError(path, None, "a hoflow store folder containing store.json "
+                         "(make one with `hoflow data prepare`)", got="no store.json")
+    try:
+        info = json.loads(f.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise InputError(f, None, "valid JSON", got=str(e)) from None
+    if info.get("format") != FORMAT or info.get("format_version", 0) > FORMAT_VERSION:
+        raise InputError(f, "format", f"{FORMAT} version <= {FORMAT_VERSION}",
+                         got=f"{info.get('format')} {info.get('format_version')}")
+    return info
+
+
+# -------------------------------------------------------------------------------- reader
+class _Chunked:
+    """Arrays concatenated along axis 0 without copying: ``[i]`` is a view, ``take`` a copy."""
+
+    def __init__(self, arrays: list[np.ndarray]):
+        self.arrays = arrays
+        self.starts = np.cumsum([0] + [len(a) for a in arrays]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def locate(self, i: int) -> tuple[int, int]:
+        n = len(self)
+        if not -n <= i < n:
+            raise IndexError(f"index {i} out of range for {n} items")
+        i = i + n if i < 0 else i
+        c = int(np.searchsorted(self.starts, i, side="right") - 1)
+        return c, i - int(self.starts[c])
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        c, j = self.locate(int(i))
+        return self.arrays[c][j]
+
+    def take(self, idx) -> np.ndarray:
+        idx = np.asarray(idx, np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            raise IndexError(f"indices out of range for {len(self)} items")
+        chunk = np.searchsorted(self.starts, idx, side="right") - 1
+        a0 = self.arrays[0]
+        out = np.empty((len(idx),) + a0.shape[1:], a0.dtype)
+        for c in np.unique(chunk):
+            m = chunk == c
+            out[m] = self.arrays[c][idx[m] - self.starts[c]]
+        return out
+
+
+def _mmap(path: Path) -> np.ndarray:
+    return np.load(path, mmap_mode="r", allow_pickle=False)
+
+
+class ObjectTable:
+    """Objects of a store: ``names``, ``points`` / ``bps`` (chunked memmaps), ``mesh(i)``.
+
+    ``points.take(ids)`` -> (B,1024,3); ``bps.take(ids)`` -> (B,D) or ``bps is None`` when the
+    store was written without BPS; ``mesh(i)`` -> (vertices (V,3) f32, faces (F,3) i32).
+    """
+
+    def __init__(self, root: Path, info: dict):
+        parts = [root / s["path"] / "objects" for s in info["shards"] if s["objects"][1] > s["objects"][0]]
+        self.names: list[str] = []
+        for d in parts:
+            self.names += [e["name"] for e in json.loads((d / "index.json").read_text())]
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self.points = _Chunked([_mmap(d / "points.npy") for d in parts]) if parts else None
+        has_bps = bool(parts) and all((d / "bps.npy").is_file() for d in parts)
+        self.bps = _Chunked([_mmap(d / "bps.npy") for d in parts]) if has_bps else None
+        self._mesh = [tuple(_mmap(d / f"{k}.npy") for k in
+                            ("vertices", "vertex_offsets", "faces", "face_offsets")) for d in parts]
+        self._starts = np.cumsum([0] + [len(m[1]) - 1 for m in self._mesh]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        if name not in self._index:
+            raise InputError("store objects", "name", "a stored object name", got=repr(name))
+        return self._index[name]
+
+    def mesh(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"object {i} out of range for {len(self)} objects")
+        c = int(np.searchsorted(self._starts, i, side="right") - 1)
+        v, vo, f, fo = self._mesh[c]
+        j = i - int(self._starts[c])
+        return v[vo[j]:vo[j + 1]], f[fo[j]:fo[j + 1]]
+
+
+class Split:
+    """The sequences of one split: ``len``, ``[i]`` -> dict of zero-copy memmap views,
+    ``batch(indices)`` -> dict of (B, ...) arrays, ``sequence(i)`` -> a full Sequence."""
+
+    def __init__(self, store: "Store", name: str):
+        self.store, self.name = store, name
+        shards = [s for s in store.info["shards"] if s["split"] == name]
+        self._dirs = [store.path / s["path"] for s in shards]
+        self.columns: dict[str, _Chunked] = {
+            k: _Chunked([_mmap(d / f"{k}.npy") for d in self._dirs] or
+                        [np.zeros((0, *v["shape"]), v["dtype"])])
+            for k, v in store.info["fields"].items()}
+        for k, e in store.info.get("extra", {}).get(name, {}).items():
+            self.columns[k] = _Chunked([_mmap(store.path / e["path"])])
+        self._meta: dict[int, list] = {}
+
+    def __len__(self) -> int:
+        return len(self.columns["length"])
+
+    @property
+    def fields(self) -> list[str]:
+        return list(self.columns)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        return {k: c[i] for k, c in self.columns.items()}
+
+    def batch(self, indices, fields=None) -> dict[str, np.ndarray]:
+        """Gather many items at once (one fancy-index per shard and field): (B, ...) arrays."""
+        idx = np.asarray(indices, np.int64)
+        return {k: self.columns[k].take(idx) for k in (fields or self.columns)}
+
+    def prompt(self, i: int) -> str:
+        return self.store.prompts[int(self.columns["prompt_id"][i])]
+
+    def metadata(self, i: int) -> dict:
+        c, j = self.columns["length"].locate(int(i))
+        if c not in self._meta:
+            self._meta[c] = json.loads((self._dirs[c] / "meta.json").read_text(encoding="utf-8"))
+        return self._meta[c][j]
+
+    def sequence(self, i: int):
+        """Rebuild the :class:`hoflow.data.Sequence` (first ``length`` frames, unpadded)."""
+        from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
+
+        it = self[i]
+        n = int(it["length"])
+        pose = np.zeros((n, 4, 4), np.float32)
+        pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = it["object_rot"][:n], it["object_transl"][:n], 1
+        conv = self.store.info["conventions"][int(it["convention_id"])]
+        hands = {}
+        for s in SIDES:
+            if not bool(it[f"{s}_present"]):
+                continue
+            c = conv.get(s, {})
+            rw = c.get("rest_wrist")
+            hands[s] = HandParams(
+                np.array(it[f"{s}_global_orient"][:n]), np.array(it[f"{s}_hand_pose"][:n]),
+                np.array(it[f"{s}_transl"][:n]), np.array(it[f"{s}_betas"]),
+                flat_hand_mean=c.get("flat_hand_mean", True), pca_expanded=c.get("pca_expanded", True),
+                hand_model=c.get("hand_model", "mano"),
+                rest_wrist=None if rw is None else np.asarray(rw, np.float32),
+                contact=np.array(it[f"{s}_contact"][:n]) if c.get("has_contact") else None)
+        oid = int(it["object_id"])
+        v, f = self.store.objects.mesh(oid)
+        obj = ObjectInfo(self.store.objects.names[oid], np.array(v), np.array(f, np.int64),
+                         np.array(self.store.objects.points[oid]))
+        return Sequence(fps=float(it["fps"]), text=self.prompt(i), object=obj, object_pose=pose,
+                        hands=hands, metadata=self.metadata(i))
+
+
+class Store:
+    """Open a store folder read-only. ``store.split('train')``, ``store.objects``,
+    ``store.prompts``; ``add_array`` / ``array_writer`` register extra per-sequence arrays."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.info = read_info(self.path)
+        self._objects: ObjectTable | None = None
+        self._prompts: list[str] | None = None
+        self._splits: dict[str, Split] = {}
+
+    @property
+    def frames(self) -> int:
+        return int(self.info["frames"])
+
+    @property
+    def splits(self) -> list[str]:
+        return list(self.info["splits"])
+
+    def split(self, name: str) -> Split:
+        if name not in self.info["splits"]:
+            raise InputError(self.path, "split", f"one of {self.splits}", got=repr(name))
+        if name not in self._splits:
+            self._splits[name] = Split(self, name)
+        return self._splits[name]
+
+    @property
+    def objects(self) -> ObjectTable:
+        if self._objects is None:
+            self._objects = ObjectTable(self.path, self.info)
+        return self._objects
+
+    @property
+    def prompts(self) -> list[str]:
+        if self._prompts is None:
+            self._prompts = []
+            for s in self.info["shards"]:
+                self._prompts += json.loads((self.path / s["path"] / "prompts.json").read_text(
+                    encoding="utf-8"))
+        return self._prompts
+
+    @contextlib.contextmanager
+    def array_writer(self, split: str, name: str, shape: tuple, dtype="float32",
+                     force: bool = False) -> Iterator[np.ndarray]:
+        """Yield a writable (num_seqs, *shape) memmap; on success it is renamed into place and
+        registered in store.json (atomically); on error nothing becomes visible. Use this for
+        arrays too large for memory (e.g. latents of 5M sequences)."""
+        n = len(self.split(split))
+        if name in self.info["fields"]:
+            raise InputError(self.path, name, "a name that is not a built-in field", got=name)
+        rel = f"splits/{split}/extra/{name}.npy"
+        final = self.path / rel
+        if (name in self.info.get("extra", {}).get(split, {}) or final.exists()) and not force:
+            raise OutputExistsError(final)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.parent / f".tmp-{name}-{os.getpid()}.npy"
+        try:
+            mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.dtype(dtype),
+                                           shape=(n, *tuple(shape)))
+            yield mm
+            mm.flush()
+            del mm
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, final)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+        info = read_info(self.path)  # re-read: never clobber another writer's registration
+        info.setdefault("extra", {}).setdefault(split, {})[name] = {
+            "path": rel, "dtype": np.dtype(dtype).name, "shape": list(shape)}
+        atomic_write_text(self.path / "store.json", json.dumps(info, indent=1))
+        self.info = info
+        self._splits.pop(split, None)
+
+    def add_array(self, split: str, name: str, array, force: bool = False) -> None:
+        """Store ``array`` (num_seqs, ...) as an extra per-sequence field of ``split``."""
+        a = np.asarray(array)
+        n = len(self.split(split))
+        if a.ndim == 0 or a.shape[0] != n:
+            raise InputError(f"add_array({split!r}, {name!r})", "array",
+                             f"leading dimension {n} (one row per sequence)", got=a.shape)
+        with self.array_writer(split, name, a.shape[1:], a.dtype, force=force) as mm:
+            mm[...] = a
+
+
+# The writer lives in its own module (hoflow.data.store_writer); re-exported for one import path.
+from hoflow.data.store_writer import (ObjectEntry, StoreWriter,  # noqa: E402
+                                      record_from_sequence)

@@ -1,0 +1,332 @@
+"""Writing a store (see :mod:`hoflow.data.store` for the format): :class:`StoreWriter`.
+
+Records come from :func:`record_from_sequence`; the writer pads/truncates per-frame arrays to
+``frames``, deduplicates objects (by name + geometry hash; canonical points and BPS computed
+once per object), prompts and hand conventions, and commits shard by shard (temp folder ->
+fsync -> rename -> atomic store.json), so an interrupted run is resumable and never leaves a
+visible partial shard.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from hoflow.data.store import (FORMAT, FORMAT_VERSION, OBJECT_POINTS, SIDES, field_spec,
+                               pad_frames, read_info)
+from hoflow.errors import InputError, OutputExistsError
+from hoflow.utils.io import atomic_write_text
+
+
+@dataclass
+class ObjectEntry:
+    """One object as the writer receives it: canonical mesh (metres) and optional points."""
+
+    name: str
+    vertices: np.ndarray           # (V,3)
+    faces: np.ndarray              # (F,3)
+    points: np.ndarray | None = None  # (1024,3) canonical surface points, sampled if None
+
+    def geometry_hash(self) -> str:
+        h = hashlib.sha1(np.ascontiguousarray(self.vertices, np.float32).tobytes())
+        h.update(np.ascontiguousarray(self.faces, np.int64).tobytes())
+        return h.hexdigest()[:16]
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    with open(path, "wb") as f:
+        np.save(f, np.ascontiguousarray(array), allow_pickle=False)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _default_bps() -> Callable[[np.ndarray], np.ndarray] | None:
+    try:  # lazy: the geometry module is optional at store-writing time
+        from hoflow.geometry.bps import bps_encode
+    except ImportError:
+        return None
+
+    def encode(points: np.ndarray) -> np.ndarray:
+        out = bps_encode(points)
+        return out.detach().cpu().numpy() if hasattr(out, "detach") else np.asarray(out)
+    return encode
+
+
+def _sample_points(obj: ObjectEntry, n: int) -> np.ndarray:
+    from hoflow.geometry.mesh import sample_surface  # lazy: only when a loader gave no points
+    pts = sample_surface(obj.vertices, obj.faces, n=n, seed=0)
+    return pts.detach().cpu().numpy() if hasattr(pts, "detach") else np.asarray(pts)
+
+
+# ------------------------------------------------------------------------------------ writer
+class StoreWriter:
+    """Append sequences (as records, see :func:`record_from_sequence`) into a store.
+
+    ``add(split, record)`` buffers; every ``shard_size`` sequences of a split become one
+    committed shard. ``close()`` commits the remainders and marks the store complete.
+    ``bps_fn(points (1024,3)) -> (D,)`` defaults to :func:`hoflow.geometry.bps.bps_encode`
+    (``False`` or unavailable: no BPS column). ``committed(split)`` says how many sequences
+    of a split a resumed writer already holds, so the caller can skip them.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, dataset: str, frames: int = 160,
+                 shard_size: int = 4096, force: bool = False, resume: bool = False,
+                 provenance: dict | None = None, bps_fn: Callable | None | bool = None,
+                 object_points: int = OBJECT_POINTS):
+        if frames < 1 or shard_size < 1:
+            raise InputError("store", "frames/shard_size", "positive integers",
+                             got=f"{frames}/{shard_size}")
+        self.path = Path(path)
+        self.bps_fn = None if bps_fn is False else (bps_fn or _default_bps())
+        self._buffers: dict[str, list[dict]] = {}
+        if resume and (self.path / "store.json").is_file():
+            self.info = read_info(self.path)
+            want = {"dataset": dataset, "frames": frames, "shard_size": shard_size}
+            for k, v in want.items():
+                if self.info.get(k) != v:
+                    raise InputError(self.path / "store.json", k, f"{v!r} to resume this store",
+                                     got=repr(self.info.get(k)))
+            self._remove_unregistered()
+            self._load_tables()
+            return
+        self._prepare_empty_dir(force)
+        self.info = {
+            "format": FORMAT, "format_version": FORMAT_VERSION, "status": "writing",
+            "dataset": dataset, "frames": frames, "shard_size": shard_size,
+            "fields": field_spec(frames), "object_points": object_points, "bps_dim": None,
+            "splits": {}, "shards": [], "num_objects": 0, "num_prompts": 0,
+            "conventions": [], "extra": {},
+            "provenance": dict(provenance or {}, created=time.strftime("%Y-%m-%dT%H:%M:%SZ",
+                                                                         time.gmtime())),
+        }
+        self._obj_index: dict[str, int] = {}
+        self._obj_keys: dict[tuple[str, str], int] = {}
+        self._prompt_index: dict[str, int] = {}
+        self._commit_info()
+
+    # -- setup ----------------------------------------------------------------------------
+    def _prepare_empty_dir(self, force: bool) -> None:
+        p = self.path
+        if p.exists() and (not p.is_dir() or any(p.iterdir())):
+            if not force:
+                raise OutputExistsError(p)
+            # --force only deletes something that is recognisably a store (never a home dir).
+            if not (p / "store.json").is_file():
+                raise InputError(p, None, "a hoflow store (store.json) or an empty folder to "
+                                 "overwrite with --force; refusing to delete it", got="other files")
+            shutil.rmtree(p)
+        (p / "splits").mkdir(parents=True, exist_ok=True)
+
+    def _remove_unregistered(self) -> None:
+        """Delete temp folders and shards that store.json does not list (crash leftovers)."""
+        known = {s["path"] for s in self.info["shards"]}
+        for split_dir in (self.path / "splits").glob("*"):
+            for d in split_dir.iterdir():
+                rel = d.relative_to(self.path).as_posix()
+                if d.name.startswith(".tmp-") or (d.name.startswith("shard-") and rel not in known):
+                    shutil.rmtree(d) if d.is_dir() else d.unlink()
+
+    def _load_tables(self) -> None:
+        self._obj_index, self._obj_keys, self._prompt_index = {}, {}, {}
+        for sh in self.info["shards"]:
+            d = self.path / sh["path"]
+            lo = sh["objects"][0]
+            if sh["objects"][1] > lo:
+                for k, e in enumerate(json.loads((d / "objects" / "index.json").read_text())):
+                    self._obj_index.setdefault(e["name"], lo + k)
+                    self._obj_keys[(e.get("base", e["name"]), e["hash"])] = lo + k
+            for k, s in enumerate(json.loads((d / "prompts.json").read_text())):
+                self._prompt_index[s] = sh["prompts"][0] + k
+
+    def _commit_info(self) -> None:
+        self.info["provenance"]["updated"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        atomic_write_text(self.path / "store.json", json.dumps(self.info, indent=1))
+
+    # -- appending ------------------------------------------------------------------------
+    def committed(self, split: str) -> int:
+        return int(self.info["splits"].get(split, {}).get("count", 0))
+
+    def ensure_split(self, split: str) -> None:
+        """Register ``split`` (possibly empty) so readers can open it."""
+        if split not in self.info["splits"]:
+            self.info["splits"][split] = {"count": 0}
+            self._commit_info()
+
+    def add(self, split: str, record: dict) -> None:
+        buf = self._buffers.setdefault(split, [])
+        buf.append(record)
+        if len(buf) >= self.info["shard_size"]:
+            self.flush(split)
+
+    def flush(self, split: str) -> None:
+        """Commit the buffered sequences of ``split`` as one shard (no-op when empty)."""
+        buf = self._buffers.get(split) or []
+        if not buf:
+            return
+        frames, spec = self.info["frames"], self.info["fields"]
+        n_obj, n_prompt = self.info["num_objects"], self.info["num_prompts"]
+        new_objs: list[tuple[ObjectEntry, str, str, np.ndarray]] = []
+        new_prompts: list[str] = []
+        cols = {k: np.zeros((len(buf), *v["shape"]), v["dtype"]) for k, v in spec.items()}
+        conventions = self.info["conventions"]
+        n_conv = len(conventions)
+        for i, rec in enumerate(buf):
+            for k, a in rec["arrays"].items():
+                cols[k][i] = pad_frames(a, frames) if spec[k]["per_frame"] else a
+            cols["object_id"][i] = self._object_id(rec["object"], n_obj, new_objs)
+            prompt = rec.get("prompt") or ""
+            if prompt not in self._prompt_index:
+                self._prompt_index[prompt] = n_prompt + len(new_prompts)
+                new_prompts.append(prompt)
+            cols["prompt_id"][i] = self._prompt_index[prompt]
+            conv = _jsonable(rec.get("convention") or {})
+            if conv not in conventions:
+                conventions.append(conv)
+            cols["convention_id"][i] = conventions.index(conv)
+        cols["length"] = np.minimum(cols["length"], frames).astype(np.int32)  # truncated
+        index = len([s for s in self.info["shards"] if s["split"] == split])
+        rel = f"splits/{split}/shard-{index:05d}"
+        final = self.path / rel
+        tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+        try:
+            if tmp.exists():
+                shutil.rmtree(tmp)
+            (tmp / "objects").mkdir(parents=True)
+            for k, a in cols.items():
+                _save_npy(tmp / f"{k}.npy", a)
+            _write_json(tmp / "prompts.json", new_prompts)
+            _write_json(tmp / "meta.json", [_jsonable(r.get("meta") or {}) for r in buf])
+            if new_objs:
+                self._write_objects(tmp / "objects", new_objs)
+            os.rename(tmp, final)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            for obj, base, h, _ in new_objs:  # roll back the in-memory tables
+                self._obj_keys.pop((base, h), None)
+                if self._obj_index.get(obj.name, -1) >= n_obj:
+                    del self._obj_index[obj.name]
+            for p in new_prompts:
+                self._prompt_index.pop(p, None)
+            del conventions[n_conv:]
+            raise
+        self.info["shards"].append({"split": split, "path": rel, "count": len(buf),
+                                    "objects": [n_obj, n_obj + len(new_objs)],
+                                    "prompts": [n_prompt, n_prompt + len(new_prompts)]})
+        self.info["splits"].setdefault(split, {"count": 0})["count"] += len(buf)
+        self.info["num_objects"] += len(new_objs)
+        self.info["num_prompts"] += len(new_prompts)
+        self._commit_info()
+        self._buffers[split] = []
+
+    def _object_id(self, obj: ObjectEntry, n_obj: int, new_objs: list) -> int:
+        """Id of ``obj`` in the object table, appending (points + BPS, once) if it is new."""
+        h = obj.geometry_hash()
+        key = (obj.name, h)
+        if key in self._obj_keys:
+            return self._obj_keys[key]
+        name = obj.name
+        if name in self._obj_index:  # same name, different geometry: keep both, say so
+            k = 2
+            while f"{obj.name}#{k}" in self._obj_index:
+                k += 1
+            name = f"{obj.name}#{k}"
+            warnings.warn(f"object {obj.name!r}: a different mesh under the same name; "
+                          f"stored as {name!r}", stacklevel=3)
+        pts = obj.points if obj.points is not None else _sample_points(
+            obj, self.info["object_points"])
+        pts = np.asarray(pts, np.float32)
+        if pts.shape != (self.info["object_points"], 3):
+            raise InputError(obj.name, "points", f"({self.info['object_points']}, 3) canonical "
+                             "points", got=pts.shape)
+        bps = None
+        if self.bps_fn is not None:
+            bps = np.asarray(self.bps_fn(pts), np.float32).reshape(-1)
+            self.info["bps_dim"] = self.info["bps_dim"] or int(bps.shape[0])
+        oid = n_obj + len(new_objs)
+        new_objs.append((ObjectEntry(name, obj.vertices, obj.faces, pts), obj.name, h, bps))
+        self._obj_keys[key] = oid
+        self._obj_index[name] = oid
+        return oid
+
+    @staticmethod
+    def _write_objects(d: Path, objs: list) -> None:
+        vo = np.cumsum([0] + [len(o.vertices) for o, *_ in objs]).astype(np.int64)
+        fo = np.cumsum([0] + [len(o.faces) for o, *_ in objs]).astype(np.int64)
+        _write_json(d / "index.json", [{"name": o.name, "base": b, "hash": h}
+                                       for o, b, h, _ in objs])
+        _save_npy(d / "points.npy", np.stack([o.points for o, *_ in objs]).astype(np.float32))
+        if objs[0][3] is not None:
+            _save_npy(d / "bps.npy", np.stack([b for *_, b in objs]).astype(np.float32))
+        _save_npy(d / "vertices.npy",
+                  np.concatenate([np.asarray(o.vertices, np.float32) for o, *_ in objs]))
+        _save_npy(d / "faces.npy",
+                  np.concatenate([np.asarray(o.faces, np.int32) for o, *_ in objs]))
+        _save_npy(d / "vertex_offsets.npy", vo)
+        _save_npy(d / "face_offsets.npy", fo)
+
+    def close(self, complete: bool = True) -> None:
+        """Commit every partial shard; mark the store complete (readers accept either)."""
+        for split in list(self._buffers):
+            self.flush(split)
+        if complete:
+            self.info["status"] = "complete"
+        self._commit_info()
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist() if x.size <= 64 else f"<array {x.shape} {x.dtype}>"
+    if isinstance(x, np.generic):
+        return x.item()
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return x
+    return str(x)
+
+
+
+
+# --------------------------------------------------------------- Sequence <-> store record
+def record_from_sequence(seq) -> dict:
+    """A :class:`hoflow.data.Sequence` -> the writer's record (unpadded arrays + table rows)."""
+    n = seq.num_frames
+    arrays = {"length": n, "num_frames": n, "fps": seq.fps,
+              "object_rot": seq.object_pose[:, :3, :3], "object_transl": seq.object_pose[:, :3, 3]}
+    convention = {}
+    for s in SIDES:
+        h = seq.hands.get(s)
+        arrays[f"{s}_present"] = h is not None
+        if h is None:
+            continue
+        arrays.update({f"{s}_global_orient": h.global_orient, f"{s}_hand_pose": h.hand_pose,
+                       f"{s}_transl": h.transl, f"{s}_betas": h.betas})
+        if h.contact is not None:
+            arrays[f"{s}_contact"] = h.contact
+        convention[s] = {"flat_hand_mean": bool(h.flat_hand_mean),
+                         "pca_expanded": bool(h.pca_expanded), "hand_model": h.hand_model,
+                         "rest_wrist": None if h.rest_wrist is None else h.rest_wrist.tolist(),
+                         "has_contact": h.contact is not None}
+    o = seq.object
+    return {"arrays": arrays, "object": ObjectEntry(o.name, o.vertices, o.faces, o.points),
+            "prompt": seq.text, "convention": convention, "meta": seq.metadata}
+
+
