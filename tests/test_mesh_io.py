@@ -245,3 +245,28 @@ def test_center_mesh_modes():
     np.testing.assert_allclose(center_mesh(rv, "area", faces=rf)[1], [1.0, 0.5, 0.0], atol=1e-12)
     with pytest.raises(InputError, match="mode"):
         center_mesh(rv, "middle")
+
+
+# ---------------------------------------------------------------------- real object meshes
+
+SHARED_DATA = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.mark.shared_data
+@pytest.mark.skipif(not SHARED_DATA.is_dir(), reason=f"{SHARED_DATA} is absent")
+def test_real_object_meshes_load_in_metres():
+    paths = (sorted(SHARED_DATA.glob("oakink_novel/**/*.ply"))[:5]
+             + sorted(SHARED_DATA.glob("graspxl_example/**/*.obj"))[:5])
+    if not paths:
+        pytest.skip(f"no .ply/.obj meshes under {SHARED_DATA}")
+    for p in paths:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UnitsWarning)  # both datasets are in metres
+            v, f = load_mesh(p)
+        assert len(f) > 0 and np.isfinite(v).all()
+        assert 0.01 < np.ptp(v, axis=0).max() < 1.0  # hand-held objects, 1 cm .. 1 m
+        pts, fid = sample_surface(v, f, n=1024, seed=0)
+        assert pts.shape == (1024, 3) and fid.max() < len(f)
+        # Samples lie on the mesh (trimesh's exact point-triangle distance as the reference).
+        _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[:64])
+        assert dist.max() < 1e-6
