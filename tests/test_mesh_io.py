@@ -193,7 +193,7 @@ def _face_axis_of_box_point(p, half):
 def test_sampling_area_fractions_on_box():
     ext = np.array([3.0, 1.0, 1.0])  # face areas: 1 (x faces), 3 (y faces), 3 (z faces); total 14
     m = box(extents=ext)
-    pts, fid = sample_surface(m.vertices, m.faces, n=40000, seed=0)
+    pts, fid = sample_surface(m.vertices, m.faces, n=40000, seed=0, return_face_ids=True)
     assert pts.shape == (40000, 3) and fid.shape == (40000,) and fid.dtype == np.int64
     # On the surface: the analytic box distance max_i(|p_i| / h_i) - 1 is 0.
     half = ext / 2
@@ -208,7 +208,7 @@ def test_sampling_area_fractions_on_box():
 
 def test_sampling_uniform_within_triangle():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float64)
-    pts, _ = sample_surface(v, np.array([[0, 1, 2]]), n=40000, seed=3)
+    pts = sample_surface(v, np.array([[0, 1, 2]]), n=40000, seed=3)
     assert pts.dtype == np.float64
     x, y = pts[:, 0], pts[:, 1]
     assert (x >= 0).all() and (y >= 0).all() and (x + y <= 1 + 1e-12).all()
@@ -219,12 +219,13 @@ def test_sampling_uniform_within_triangle():
 
 def test_sampling_is_seeded():
     m = trimesh.creation.icosphere(subdivisions=2)
-    a, fa = sample_surface(m.vertices, m.faces, n=1024, seed=7)
-    b, fb = sample_surface(m.vertices, m.faces, n=1024, seed=7)
-    c, _ = sample_surface(m.vertices, m.faces, n=1024, seed=8)
+    a, fa = sample_surface(m.vertices, m.faces, n=1024, seed=7, return_face_ids=True)
+    b, fb = sample_surface(m.vertices, m.faces, n=1024, seed=7, return_face_ids=True)
+    c = sample_surface(m.vertices, m.faces, n=1024, seed=8)
     assert np.array_equal(a, b) and np.array_equal(fa, fb) and not np.allclose(a, c)
-    g1, _ = sample_surface(m.vertices, m.faces, n=16, seed=np.random.default_rng(7))
-    assert np.array_equal(g1, sample_surface(m.vertices, m.faces, n=16, seed=7)[0])
+    assert np.array_equal(a, sample_surface(m.vertices, m.faces, n=1024, seed=7))
+    g1 = sample_surface(m.vertices, m.faces, n=16, seed=np.random.default_rng(7))
+    assert np.array_equal(g1, sample_surface(m.vertices, m.faces, n=16, seed=7))
     with pytest.raises(InputError, match="positive area"):
         sample_surface(np.zeros((3, 3)), np.array([[0, 1, 2]]), n=4)
 
@@ -265,7 +266,7 @@ def test_real_object_meshes_load_in_metres():
             v, f = load_mesh(p)
         assert len(f) > 0 and np.isfinite(v).all()
         assert 0.01 < np.ptp(v, axis=0).max() < 1.0  # hand-held objects, 1 cm .. 1 m
-        pts, fid = sample_surface(v, f, n=1024, seed=0)
+        pts, fid = sample_surface(v, f, n=1024, seed=0, return_face_ids=True)
         assert pts.shape == (1024, 3) and fid.max() < len(f)
         # Samples lie on the mesh (trimesh's exact point-triangle distance as the reference).
         _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[:64])

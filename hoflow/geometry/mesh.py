@@ -257,7 +257,7 @@ def face_areas(vertices, faces) -> np.ndarray:
 
 
 def sample_surface(vertices, faces, n: int = 1024, seed: int | np.random.Generator = 0,
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   return_face_ids: bool = False):
     """Seeded area-uniform samples on a triangle surface.
 
     Faces are drawn with probability proportional to area, then a point uniform in the
@@ -267,9 +267,11 @@ def sample_surface(vertices, faces, n: int = 1024, seed: int | np.random.Generat
         vertices: (V,3) metres. faces: (F,3) int.
         n: number of points (the paper uses 1024).
         seed: an int seed or a ``numpy.random.Generator``; same seed -> same points.
+        return_face_ids: also return which face each point was drawn from.
 
     Returns:
-        points (n,3) in the vertices' float dtype, face_ids (n,) int64.
+        points (n,3) in the vertices' float dtype (float32 for integer input); with
+        ``return_face_ids`` the pair ``(points, face_ids (n,) int64)``.
     """
     v, f = validate_mesh(vertices, faces)
     v = np.asarray(_to_numpy(vertices), dtype=np.float64)  # sample in float64, cast at the end
@@ -289,7 +291,8 @@ def sample_surface(vertices, faces, n: int = 1024, seed: int | np.random.Generat
     out_dtype = np.asarray(_to_numpy(vertices)).dtype
     if not np.issubdtype(out_dtype, np.floating):
         out_dtype = np.float32
-    return points.astype(out_dtype), face_ids
+    points = points.astype(out_dtype)
+    return (points, face_ids) if return_face_ids else points
 
 
 CENTER_MODES = ("bbox", "centroid", "area")
