@@ -27,6 +27,7 @@ __all__ = [
     "matrix_to_rot6d", "rot6d_to_matrix", "axis_angle_to_rot6d", "rot6d_to_axis_angle",
     "quaternion_to_matrix", "matrix_to_quaternion",
     "axis_angle_to_quaternion", "quaternion_to_axis_angle", "standardize_quaternion",
+    "rotation_angle_between",
     "make_rigid", "compose_rigid", "invert_rigid", "transform_points",
 ]
 
@@ -229,6 +230,18 @@ def quaternion_to_axis_angle(q: Tensor, order: str = "wxyz") -> Tensor:
     ratio = torch.where(small, 2.0 / safe_w - (2.0 / 3.0) * s_sq / safe_w ** 3,
                         2.0 * torch.atan2(s, w) / s)
     return xyz * ratio[..., None]
+
+
+def rotation_angle_between(R1: Tensor, R2: Tensor) -> Tensor:
+    """Geodesic distance (..., ) in radians, in [0, pi], between rotations (..., 3, 3).
+
+    The angle of ``R1^T R2``, computed via its quaternion (``2 atan2(|xyz|, w)``) rather than
+    ``acos((trace - 1) / 2)``, so it is accurate for tiny and near-pi differences alike.
+    """
+    _check_last(R1, (3, 3), "rotation matrix")
+    _check_last(R2, (3, 3), "rotation matrix")
+    q = matrix_to_quaternion(R1.transpose(-1, -2) @ R2, order="wxyz")
+    return 2.0 * torch.atan2(q[..., 1:].norm(dim=-1), q[..., 0])
 
 
 # --------------------------------------------------------------------------------------------

@@ -203,6 +203,20 @@ def test_bad_order_and_shape_rejected():
         rot.matrix_to_axis_angle(torch.zeros(3, 4))
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_rotation_angle_between_matches_scipy_magnitude(dtype):
+    a = Rotation.from_rotvec(random_rotvecs((30,), seed=14))
+    b = Rotation.from_rotvec(np.concatenate([random_rotvecs((24,), seed=15), edge_rotvecs()[:6]]))
+    want = (a.inv() * b).magnitude()
+    got = rot.rotation_angle_between(torch.tensor(a.as_matrix(), dtype=dtype),
+                                     torch.tensor(b.as_matrix(), dtype=dtype))
+    np.testing.assert_allclose(got.double().numpy(), want, atol=2e-6 if dtype == torch.float32 else 1e-11)
+    # Tiny differences stay resolved (acos of the trace would return 0 or ~3e-4 here).
+    R = torch.tensor(a.as_matrix()[:1])
+    dR = rot.axis_angle_to_matrix(torch.tensor([[0.0, 3e-9, 0.0]], dtype=torch.float64))
+    assert abs(rot.rotation_angle_between(R, R @ dR).item() - 3e-9) < 1e-15
+
+
 # ---------------------------------------------------------------------- gradients
 
 def test_gradient_at_zero_is_finite_and_equals_generators():
