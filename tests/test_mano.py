@@ -82,6 +82,34 @@ def test_clean_pickle_and_npz_match_chumpy_pickle(mano_dir, tmp_path):
         save_mano_npz(mano_dir / "MANO_RIGHT.pkl", npz)
 
 
+@pytest.mark.parametrize("protocol", [2, 4, 5])
+def test_standard_python3_pickles_load(tmp_path, protocol):
+    # Clean pickles users write themselves (bytes via _codecs.encode, protocol-5 _frombuffer).
+    arrays = fake_mano_arrays("right", seed=SEED)
+    path = tmp_path / "MANO_RIGHT.pkl"
+    path.write_bytes(pickle.dumps(arrays, protocol=protocol))
+    data = load_mano_data(path)
+    np.testing.assert_array_equal(data["posedirs"], arrays["posedirs"])
+    np.testing.assert_array_equal(data["J_regressor"], arrays["J_regressor"].toarray())
+
+
+def test_old_sparse_state_layout_is_rebuilt(tmp_path):
+    # A csc_matrix whose pickled state uses an attribute layout the installed SciPy does not
+    # expect ('shape' instead of '_shape') is rebuilt from data/indices/indptr.
+    import scipy.sparse as sp
+
+    arrays = fake_mano_arrays("right", seed=SEED)
+    dense = arrays["J_regressor"].toarray()
+    good = arrays["J_regressor"]
+    odd = object.__new__(sp.csc_matrix)
+    odd.__dict__.update({"data": good.data, "indices": good.indices, "indptr": good.indptr,
+                         "shape": good.shape, "maxprint": 50})
+    arrays["J_regressor"] = odd
+    path = tmp_path / "MANO_RIGHT.pkl"
+    path.write_bytes(pickle.dumps(arrays, protocol=2))
+    np.testing.assert_array_equal(load_mano_data(path)["J_regressor"], dense)
+
+
 # ----------------------------------------------------------------------------- vs smplx
 CONFIGS = [  # (use_pca, num_pca_comps, flat_hand_mean)
     (False, 45, False), (False, 45, True), (True, 6, False), (True, 12, True),
@@ -111,6 +139,18 @@ def test_matches_smplx(mano_dir, side, use_pca, ncomps, flat):
         torch.testing.assert_close(out2.vertices, out.vertices)
 
 
+def test_pca_with_all_45_components(mano_dir):
+    # smplx silently turns PCA off at 45 comps; we keep it on: coeffs @ components (rows).
+    ours = MANO.from_dir(mano_dir, use_pca=True, num_pca_comps=45, dtype=torch.float64)
+    ref = _smplx_mano("right", False, 45, False, torch.float64, 2)
+    inp = _random_inputs(2, 45, seed=13)
+    comps = torch.as_tensor(fake_mano_arrays("right", seed=SEED)["hands_components"])
+    out = ours(**inp)
+    with torch.no_grad():
+        exp = ref(**{**inp, "hand_pose": inp["hand_pose"] @ comps})
+    assert (out.vertices - exp.vertices).abs().max() < 1e-5
+
+
 def test_float32_and_npz_route_match_smplx(mano_dir, tmp_path):
     # smplx reading our chumpy-free .npz (its own loader) vs our float32 model from the pickle.
     npz = save_mano_npz(mano_dir / "MANO_LEFT.pkl", tmp_path / "MANO_LEFT.npz")
@@ -137,7 +177,8 @@ def test_betas_optional_and_fewer_betas(mano_dir):
     a = ours(inp["global_orient"], inp["hand_pose"], inp["transl"])
     b = ref(global_orient=inp["global_orient"], hand_pose=inp["hand_pose"],
             transl=inp["transl"], betas=zero)
-    # smplx's Rodrigues adds 1e-8 to the axis-angle before its norm: ~1e-8 m differences.
+    # smplx rounds its model arrays through float32 (utils.to_np) even with dtype=float64,
+    # hence ~1e-8 m differences.
     torch.testing.assert_close(a.vertices, b.vertices.detach(), atol=1e-7, rtol=0)
     four = inp["betas"][:, :4]
     c = ours(inp["global_orient"], inp["hand_pose"], inp["transl"], four)
@@ -218,6 +259,13 @@ def test_joint_limits_contain_hands_mean(mano_dir):
         assert lim.shape == (15, 3, 2) and (lim[..., 0] < lim[..., 1]).all()
         mean = hand.hands_mean.view(15, 3)
         assert ((mean > lim[..., 0]) & (mean < lim[..., 1])).all(), side
+
+
+def test_dtype_conversion_keeps_index_buffers(mano_dir):
+    hand = MANO.from_dir(mano_dir).to(torch.float64)
+    assert hand.faces.dtype == torch.long and hand.tip_vertex_ids.dtype == torch.long
+    out = hand(**_random_inputs(1, 45, seed=3))
+    assert out.vertices.dtype == torch.float64 and out.joint_transforms.dtype == torch.float64
 
 
 def test_fix_left_shapedirs_mirrors_shape(mano_dir):

@@ -15,7 +15,10 @@ Pose semantics (as smplx): with ``flat_hand_mean=False`` (default, like smplx) t
 ``hands_mean`` pose is *added* to ``hand_pose`` (zero input = the mean, slightly curled hand);
 with ``True`` the pose is absolute w.r.t. the flat hand, which is the convention of
 :mod:`hoflow.hands.base` and of manopth/manotorch defaults. :meth:`MANO.absolute_hand_pose`
-converts any input to the absolute (B,15,3) pose.
+converts any input to the absolute (B,15,3) pose. PCA mode: ``hand_pose`` holds
+``num_pca_comps`` coefficients and the pose is ``coeffs @ hands_components[:k]`` (rows are
+components); unlike smplx, ``num_pca_comps=45`` keeps PCA on (smplx silently switches to full
+axis-angle there).
 
 Left-hand quirk (vchoutas/smplx#48): MANO_LEFT's ``shapedirs`` equal MANO_RIGHT's although the
 templates are mirrored, so the same betas do not give mirrored shapes. ``fix_left_shapedirs``

@@ -83,11 +83,31 @@ def _as_array(value, what: str) -> np.ndarray:
     if isinstance(value, ChumpyStub):
         return value.evaluate()
     if _is_sparse(value):
-        return np.asarray(value.toarray())
+        try:
+            return np.asarray(value.toarray())
+        except Exception:
+            return _rebuild_sparse(value, what)
     try:
         return np.asarray(value)
     except Exception as exc:  # pragma: no cover - defensive
         raise pickle.UnpicklingError(f"{what}: not array-like ({type(value).__name__})") from exc
+
+
+def _rebuild_sparse(value, what: str) -> np.ndarray:
+    """Densify a sparse matrix from its raw pickled state, in case an old SciPy's attribute
+    layout does not match the installed class (data/indices/indptr + _shape or shape)."""
+    import scipy.sparse as sp
+
+    state = getattr(value, "__dict__", {})
+    shape = state.get("_shape", state.get("shape"))
+    kind = type(value).__name__[:3]
+    if kind not in ("csc", "csr") or not {"data", "indices", "indptr"} <= state.keys() \
+            or shape is None:
+        raise pickle.UnpicklingError(f"{what}: unreadable sparse matrix (state keys "
+                                     f"{sorted(state)})")
+    cls = sp.csr_matrix if kind == "csr" else sp.csc_matrix
+    return cls((state["data"], state["indices"], state["indptr"]),
+               shape=tuple(int(s) for s in shape)).toarray()
 
 
 def _is_sparse(value) -> bool:
