@@ -101,7 +101,7 @@ def test_mirrored_params_drive_mirrored_smplx_mano():
     smplx = pytest.importorskip("smplx")
     from smplx.utils import Struct
 
-    from tests.fixtures.mano_fixture import fake_mano_arrays
+    from fixtures.mano_fixture import fake_mano_arrays
 
     right = fake_mano_arrays("right", seed=3)
     left = _mirrored_mano_arrays(right)
