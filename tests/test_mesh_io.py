@@ -42,8 +42,12 @@ def test_round_trip_every_format(tmp_path, ext):
 
 
 def test_multi_geometry_glb_and_obj_are_concatenated(tmp_path):
-    a, b = box(offset=(0, 0, 0)), box(extents=(0.1, 0.1, 0.1), offset=(1.0, 0, 0))
-    trimesh.Scene([a, b]).export(tmp_path / "scene.glb")
+    scene = trimesh.Scene()
+    scene.add_geometry(box())
+    # The second part is placed by its scene-graph node transform, which must be applied.
+    scene.add_geometry(box(extents=(0.1, 0.1, 0.1)),
+                       transform=trimesh.transformations.translation_matrix([1.0, 0, 0]))
+    scene.export(tmp_path / "scene.glb")
     (tmp_path / "two.obj").write_text(
         "o first\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
         "o second\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf 4 5 6\n")
@@ -51,6 +55,7 @@ def test_multi_geometry_glb_and_obj_are_concatenated(tmp_path):
     assert f.shape == (24, 3)
     rep = watertight_report(v, f)
     assert rep.num_components == 2 and rep.volume == pytest.approx(0.006 + 0.001, rel=1e-5)
+    np.testing.assert_allclose(v.max(0), [1.05, 0.1, 0.05], atol=1e-6)
     v2, f2 = load_mesh(tmp_path / "two.obj")
     assert f2.shape == (2, 3) and watertight_report(v2, f2).num_components == 2
 
