@@ -123,6 +123,8 @@ class _Chunked:
 
     def __init__(self, arrays: list[np.ndarray]):
         self.arrays = arrays
+        # plain-ndarray views of the memmaps: same pages, none of np.memmap's per-call overhead
+        self.views = [a.view(np.ndarray) for a in arrays]
         self.starts = np.cumsum([0] + [len(a) for a in arrays]).astype(np.int64)
 
     def __len__(self) -> int:
@@ -140,16 +142,35 @@ class _Chunked:
         c, j = self.locate(int(i))
         return self.arrays[c][j]
 
-    def take(self, idx) -> np.ndarray:
-        idx = np.asarray(idx, np.int64)
-        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
-            raise IndexError(f"indices out of range for {len(self)} items")
+    def plan(self, idx) -> list[tuple[np.ndarray | slice, int, np.ndarray]]:
+        """Group global indices by chunk once: [(output positions, chunk, local indices)].
+
+        Every column of a split shares one chunk layout, so a batch is planned once and the
+        plan applied to each field (:meth:`take`)."""
+        idx = np.asarray(idx, np.int64).reshape(-1)
+        n = len(self)
+        if idx.size and (idx.min() < -n or idx.max() >= n):
+            raise IndexError(f"indices out of range for {n} items")
+        idx = np.where(idx < 0, idx + n, idx)
         chunk = np.searchsorted(self.starts, idx, side="right") - 1
-        a0 = self.arrays[0]
-        out = np.empty((len(idx),) + a0.shape[1:], a0.dtype)
-        for c in np.unique(chunk):
-            m = chunk == c
-            out[m] = self.arrays[c][idx[m] - self.starts[c]]
+        if idx.size == 0 or chunk.min() == chunk.max():
+            c = int(chunk[0]) if idx.size else 0
+            return [(slice(None), c, idx - self.starts[c])]
+        order = np.argsort(chunk, kind="stable")
+        cuts = np.flatnonzero(np.diff(chunk[order])) + 1
+        return [(pos, int(chunk[pos[0]]), idx[pos] - self.starts[chunk[pos[0]]])
+                for pos in np.split(order, cuts)]
+
+    def take(self, idx, plan=None) -> np.ndarray:
+        """Copy of the rows ``idx`` (B, ...), in that order; ``plan`` from :meth:`plan`."""
+        plan = self.plan(idx) if plan is None else plan
+        if len(plan) == 1:  # one shard: a single fancy index, no scatter
+            pos, c, local = plan[0]
+            return self.views[c][local]
+        a0 = self.views[0]
+        out = np.empty((sum(len(p[2]) for p in plan),) + a0.shape[1:], a0.dtype)
+        for pos, c, local in plan:
+            out[pos] = self.views[c][local]
         return out
 
 
@@ -206,6 +227,7 @@ class Split:
             k: _Chunked([_mmap(d / f"{k}.npy") for d in self._dirs] or
                         [np.zeros((0, *v["shape"]), v["dtype"])])
             for k, v in store.info["fields"].items()}
+        self._extra = set(store.info.get("extra", {}).get(name, {}))
         for k, e in store.info.get("extra", {}).get(name, {}).items():
             self.columns[k] = _Chunked([_mmap(store.path / e["path"])])
         self._meta: dict[int, list] = {}
@@ -218,12 +240,17 @@ class Split:
         return list(self.columns)
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        return {k: c[i] for k, c in self.columns.items()}
+        c, j = self.columns["length"].locate(int(i))  # one lookup for every built-in field
+        g = int(self.columns["length"].starts[c]) + j
+        return {k: col.arrays[0][g] if k in self._extra else col.arrays[c][j]
+                for k, col in self.columns.items()}
 
     def batch(self, indices, fields=None) -> dict[str, np.ndarray]:
         """Gather many items at once (one fancy-index per shard and field): (B, ...) arrays."""
         idx = np.asarray(indices, np.int64)
-        return {k: self.columns[k].take(idx) for k in (fields or self.columns)}
+        plan = self.columns["length"].plan(idx)  # built-in fields share the shard layout
+        return {k: self.columns[k].take(idx, None if k in self._extra else plan)
+                for k in (fields or self.columns)}
 
     def prompt(self, i: int) -> str:
         return self.store.prompts[int(self.columns["prompt_id"][i])]
