@@ -32,6 +32,17 @@ def mano_dir(tmp_path_factory):
     return write_fake_mano_dir(tmp_path_factory.mktemp("mano"), seed=SEED, chumpy=True)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _print_max_error():
+    # `pytest -s tests/test_mano.py` prints the measured hoflow-vs-smplx errors at the end.
+    yield
+    if MAX_ERR:
+        print(f"\nmax |hoflow MANO - smplx.MANO| over {len(MAX_ERR)} configs: "
+              f"{max(MAX_ERR.values()):.3e} m")
+        for name, err in MAX_ERR.items():
+            print(f"  {name}: {err:.3e}")
+
+
 @pytest.fixture(autouse=True)
 def _no_chumpy(monkeypatch):
     # Whatever is installed, the code under test must work with chumpy unimportable.
@@ -123,7 +134,8 @@ def test_matches_smplx(mano_dir, side, use_pca, ncomps, flat):
     ours = MANO.from_dir(mano_dir, side=side, use_pca=use_pca, num_pca_comps=ncomps,
                          flat_hand_mean=flat, dtype=torch.float64)
     ref = _smplx_mano(side, use_pca, ncomps, flat, torch.float64, batch)
-    inputs = _random_inputs(batch, ncomps if use_pca else 45, seed=hash((side, ncomps, flat)) % 997)
+    seed = 2 * ncomps + 7 * flat + (side == "left")
+    inputs = _random_inputs(batch, ncomps if use_pca else 45, seed=seed)
     out = ours(**inputs)
     with torch.no_grad():
         exp = ref(**inputs)
@@ -148,7 +160,9 @@ def test_pca_with_all_45_components(mano_dir):
     out = ours(**inp)
     with torch.no_grad():
         exp = ref(**{**inp, "hand_pose": inp["hand_pose"] @ comps})
-    assert (out.vertices - exp.vertices).abs().max() < 1e-5
+    err = (out.vertices - exp.vertices).abs().max().item()
+    MAX_ERR["right pca=True k=45 flat=False f64 (vs smplx full pose)"] = err
+    assert err < 1e-5
 
 
 def test_float32_and_npz_route_match_smplx(mano_dir, tmp_path):
@@ -182,11 +196,12 @@ def test_betas_optional_and_fewer_betas(mano_dir):
     torch.testing.assert_close(a.vertices, b.vertices.detach(), atol=1e-7, rtol=0)
     four = inp["betas"][:, :4]
     c = ours(inp["global_orient"], inp["hand_pose"], inp["transl"], four)
-    d = ours(inp["global_orient"], inp["hand_pose"], inp["transl"], torch.cat([four, zero[:, :6]], 1))
+    padded = torch.cat([four, zero[:, :6]], 1)
+    d = ours(inp["global_orient"], inp["hand_pose"], inp["transl"], padded)
     torch.testing.assert_close(c.vertices, d.vertices)
 
 
-# ----------------------------------------------------------------------------- keypoints, transforms
+# ------------------------------------------------------------------------ keypoints, transforms
 @pytest.mark.parametrize("side,tip_ids,expected", [
     ("right", "manopth", [745, 317, 444, 556, 673]),
     ("left", "manopth", [745, 317, 445, 556, 673]),
@@ -236,7 +251,7 @@ def test_wrist_pivot_and_differentiable(mano_dir):
     assert torch.isfinite(inp["hand_pose"].grad).all() and inp["hand_pose"].grad.abs().sum() > 0
 
 
-# ----------------------------------------------------------------------------- sealing, limits, mirroring
+# ------------------------------------------------------------------- sealing, limits, mirroring
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_sealed_faces_watertight(mano_dir, side):
     hand = MANO.from_dir(mano_dir, side=side, flat_hand_mean=True)
@@ -326,13 +341,3 @@ def test_clear_errors(tmp_path, mano_dir, monkeypatch):
     hand = load_hand("mano", mano_dir=str(mano_dir), side="right", use_pca=True, num_pca_comps=6)
     with pytest.raises(InputError, match=r"hand_pose: expected \(B,6\)"):
         hand(torch.zeros(1, 3), torch.zeros(1, 45))
-
-
-def test_report_max_error():
-    # Runs last in this file; `pytest -s tests/test_mano.py` prints the measured numbers.
-    if MAX_ERR:
-        worst = max(MAX_ERR.values())
-        print(f"\nmax |hoflow MANO - smplx.MANO| over {len(MAX_ERR)} configs: {worst:.3e} m")
-        for k, v in MAX_ERR.items():
-            print(f"  {k}: {v:.3e}")
-        assert worst < 1e-5

@@ -280,7 +280,8 @@ class MANO(HandModel):
                              got=tuple(transl.shape))
         if betas is None:
             betas = torch.zeros(batch, self.shapedirs.shape[-1], dtype=dtype, device=device)
-        elif betas.dim() != 2 or betas.shape[0] != batch or betas.shape[1] > self.shapedirs.shape[-1]:
+        elif (betas.dim() != 2 or betas.shape[0] != batch
+              or betas.shape[1] > self.shapedirs.shape[-1]):
             raise InputError("MANO.forward", "betas",
                              f"({batch},n) with n <= {self.shapedirs.shape[-1]}",
                              got=tuple(betas.shape))

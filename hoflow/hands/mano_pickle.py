@@ -250,8 +250,9 @@ def load_mano_data(path: str | os.PathLike) -> dict[str, np.ndarray | str]:
             arr = arr.astype(np.float64)
         out[key] = arr
     for key, shape in MANO_SHAPES.items():
-        if key in out and tuple(out[key].shape) != shape:  # type: ignore[union-attr]
-            raise InputError(path, key, f"shape {shape}", got=tuple(out[key].shape))  # type: ignore[union-attr]
+        got = tuple(np.shape(out[key])) if key in out else shape
+        if got != shape:
+            raise InputError(path, key, f"shape {shape}", got=got)
     return out
 
 
