@@ -185,7 +185,7 @@ class MeshSDF:
         else:
             # Lower bound from the nearest vertex: any surface point is within max_edge of one.
             reach = band + self._max_edge
-            dv, _ = self._kd.query(flat, k=1, distance_upper_bound=reach)
+            dv, _ = self._kd.query(flat, k=1)
             near = dv <= reach
             inside = np.zeros(n, dtype=bool)
             idx_far_inb = np.flatnonzero(~near & self._in_bbox(flat, 0.0))
@@ -194,8 +194,7 @@ class MeshSDF:
                 inside[idx_far_inb] = w > 0.5
             cand = near | inside
             far = ~cand
-            dist[far] = np.maximum(np.where(np.isinf(dv[far]), reach, dv[far]) - self._max_edge,
-                                   band)
+            dist[far] = np.maximum(dv[far] - self._max_edge, band)
             exact[far] = False
         idx = np.flatnonzero(cand)
         if idx.size:

@@ -1,0 +1,142 @@
+"""Interpenetration volume (IV) of a hand mesh and an object mesh, three ways.
+
+1. :meth:`ObjectVolume.boolean` -- **exact**: volume of the boolean intersection
+   ``sealed hand ∩ object`` (manifold3d). Both meshes must be closed 2-manifolds; the hand
+   must be sealed at the wrist (``HandModel.sealed_faces()``).
+2. :meth:`ObjectVolume.filled_voxels` -- fallback when manifold3d rejects a mesh: count the
+   centres of a cubic lattice at ``pitch`` (default :data:`FILLED_VOXEL_PITCH` = 1 mm; centres
+   at integer multiples of the pitch in the object frame) inside *both* meshes (generalised
+   winding number), times pitch^3. Error ~ surface area x pitch / 2 at worst; ~1 % at 1 mm for
+   centimetre overlaps (tests at several pitches).
+3. :func:`latenthoi_shell_volume` -- the LatentHOI / DiffH2O reference IV *as that code computes
+   it with trimesh >= 3*: voxelise the posed **object** (``voxelized(0.005)``, which yields only
+   the voxels its *surface* passes through), count those voxel centres inside the **open**
+   hand (``trimesh.contains``), times pitch^3. Known, reproduced quirks (metrics.md §2.2):
+   deep penetrations saturate at ~(object surface inside the hand) x pitch, and a hand part
+   wholly inside the object, touching none of its surface, gives 0. Result in m^3.
+
+All volumes here are m^3; callers convert to cm^3 (x 1e6) explicitly.
+"""
+
+from __future__ import annotations
+
+import manifold3d as m3
+import numpy as np
+import trimesh
+
+from hoflow.errors import InputError
+from hoflow.geometry.distance import MeshSDF, check_mesh, is_watertight
+
+__all__ = ["ObjectVolume", "latenthoi_shell_volume", "require_watertight_hand",
+           "FILLED_VOXEL_PITCH", "LATENTHOI_PITCH"]
+
+FILLED_VOXEL_PITCH = 0.001   # metres, fallback lattice spacing
+LATENTHOI_PITCH = 0.005      # metres, every reference caller passes 5 mm
+_MAX_LATTICE_POINTS = 4_000_000
+
+
+def _manifold(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
+    mesh = m3.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+                   tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
+    man = m3.Manifold(mesh)
+    return man if man.status() == m3.Error.NoError else None
+
+
+def require_watertight_hand(hand_faces: np.ndarray, source: str = "frame_metrics") -> None:
+    """Raise :class:`InputError` unless ``hand_faces`` form a closed, oriented surface."""
+    if not is_watertight(hand_faces):
+        raise InputError(source, "hand_faces",
+                         "a watertight hand surface for the exact volume (seal the wrist: pass "
+                         "HandModel.sealed_faces(), or use protocol='latenthoi')",
+                         got="a mesh with boundary or non-manifold edges")
+
+
+class ObjectVolume:
+    """Intersection volumes against one object mesh, in the object's own frame.
+
+    Args:
+        vertices (M,3), faces (F,3): the object, metres.
+        sdf: an existing :class:`MeshSDF` of the same mesh (built if omitted).
+    """
+
+    def __init__(self, vertices, faces, sdf: MeshSDF | None = None):
+        self.vertices, self.faces = check_mesh(vertices, faces, "object")
+        self.sdf = sdf if sdf is not None else MeshSDF(self.vertices, self.faces)
+        self.manifold = _manifold(self.vertices, self.faces)
+
+    def boolean(self, hand_vertices: np.ndarray, hand_faces: np.ndarray) -> float | None:
+        """Exact IV in m^3 of a (V,3) sealed hand; None if manifold3d rejects either mesh."""
+        if self.manifold is None:
+            return None
+        hand = _manifold(hand_vertices, hand_faces)
+        if hand is None:
+            return None
+        return float((hand ^ self.manifold).volume())
+
+    def filled_voxels(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
+                      pitch: float = FILLED_VOXEL_PITCH) -> float:
+        """IV in m^3: lattice centres k*pitch inside both meshes, times pitch^3."""
+        if not pitch > 0:
+            raise InputError("filled_voxels", "pitch", "a positive length in metres", got=pitch)
+        hv = np.asarray(hand_vertices, dtype=np.float64)
+        lo = np.maximum(hv.min(0), self.sdf.bbox[0])
+        hi = np.minimum(hv.max(0), self.sdf.bbox[1])
+        if (hi <= lo).any():
+            return 0.0
+        k_lo, k_hi = np.ceil(lo / pitch).astype(int), np.floor(hi / pitch).astype(int)
+        counts = np.maximum(k_hi - k_lo + 1, 0)
+        if counts.prod() == 0:
+            return 0.0
+        if counts.prod() > _MAX_LATTICE_POINTS:
+            raise InputError("filled_voxels", "pitch",
+                             f"a pitch giving <= {_MAX_LATTICE_POINTS} lattice points",
+                             got=f"{pitch} m -> {int(counts.prod())} points")
+        axes = [np.arange(k_lo[i], k_hi[i] + 1) * pitch for i in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        in_obj = self.sdf.contains(grid)
+        if not in_obj.any():
+            return 0.0
+        in_hand = MeshSDF(hv, hand_faces, sign="winding").contains(grid[in_obj])
+        return float(in_hand.sum()) * pitch ** 3
+
+    def intersection(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
+                     method: str = "auto", pitch: float = FILLED_VOXEL_PITCH
+                     ) -> tuple[float, str]:
+        """IV in m^3 and the method used ('boolean' or 'voxel').
+
+        ``method``: 'auto' (boolean, voxel fallback), 'boolean' (error if impossible), 'voxel'.
+        """
+        if method in ("auto", "boolean"):
+            vol = self.boolean(hand_vertices, hand_faces)
+            if vol is not None:
+                return vol, "boolean"
+            if method == "boolean":
+                raise InputError("intersection volume", "meshes",
+                                 "closed 2-manifold hand and object meshes for manifold3d",
+                                 got="a mesh manifold3d rejects")
+        elif method != "voxel":
+            raise InputError("intersection volume", "method", "'auto', 'boolean' or 'voxel'",
+                             got=method)
+        return self.filled_voxels(hand_vertices, hand_faces, pitch), "voxel"
+
+
+def latenthoi_shell_volume(object_vertices, object_faces, hand_vertices, hand_faces,
+                           pitch: float = LATENTHOI_PITCH) -> float:
+    """Reference (LatentHOI/DiffH2O with trimesh >= 3) IV in **m^3** for one frame.
+
+    Both meshes in the same (world) frame, metres; ``hand_faces`` are the plain open faces
+    as the reference uses them. Voxel centres fall on integer multiples of ``pitch`` in
+    that frame, so the value depends on where the world grid falls (as in the reference).
+    """
+    obj = trimesh.Trimesh(np.asarray(object_vertices, dtype=np.float64),
+                          np.asarray(object_faces), process=False)
+    centres = obj.voxelized(pitch).points  # surface-shell voxels only (trimesh >= 3)
+    if len(centres) == 0:
+        return 0.0
+    hand = trimesh.Trimesh(np.asarray(hand_vertices, dtype=np.float64),
+                           np.asarray(hand_faces), process=False)
+    lo, hi = hand.bounds
+    cand = centres[((centres >= lo) & (centres <= hi)).all(axis=1)]
+    if len(cand) == 0:
+        return 0.0
+    return float(hand.contains(cand).sum()) * pitch ** 3
