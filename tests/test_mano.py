@@ -201,6 +201,32 @@ def test_betas_optional_and_fewer_betas(mano_dir):
     torch.testing.assert_close(c.vertices, d.vertices)
 
 
+def test_lbs_helpers_match_smplx_on_random_tree():
+    # hoflow.hands.lbs (shared with the built-in hand) vs smplx's own kinematic chain + LBS.
+    from smplx.lbs import batch_rigid_transform
+
+    from hoflow.hands.lbs import forward_kinematics, lbs, skin_vertices
+    from hoflow.rotations import axis_angle_to_matrix
+
+    g = torch.Generator().manual_seed(0)
+    parents = torch.tensor([-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14])
+    joints = torch.randn(3, 16, 3, generator=g, dtype=torch.float64)
+    rots = axis_angle_to_matrix(torch.randn(3, 16, 3, generator=g, dtype=torch.float64))
+    posed, rel = batch_rigid_transform(rots, joints, parents, dtype=torch.float64)
+    world, skin = forward_kinematics(rots, joints, parents)
+    torch.testing.assert_close(world[..., :3, 3], posed)
+    torch.testing.assert_close(skin, rel)
+    weights = torch.rand(50, 16, generator=g, dtype=torch.float64)
+    weights = weights / weights.sum(1, keepdim=True)
+    verts = torch.randn(3, 50, 3, generator=g, dtype=torch.float64)
+    homog = torch.cat([verts, torch.ones(3, 50, 1, dtype=torch.float64)], -1)
+    expected = torch.einsum("vj,bjrc,bvc->bvr", weights, rel, homog)[..., :3]
+    torch.testing.assert_close(skin_vertices(verts, weights, skin), expected)
+    torch.testing.assert_close(lbs(verts, joints, rots, parents, weights)[0], expected)
+    with pytest.raises(ValueError, match="topologically sorted"):
+        forward_kinematics(rots[:, :3], joints[:, :3], [-1, 2, 0])
+
+
 # ------------------------------------------------------------------------ keypoints, transforms
 @pytest.mark.parametrize("side,tip_ids,expected", [
     ("right", "manopth", [745, 317, 444, 556, 673]),
