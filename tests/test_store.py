@@ -169,19 +169,19 @@ def test_prepare_interrupted_then_resume_equals_uninterrupted(tmp_path, monkeypa
     assert [len(Store(tmp_path / "full").split(s)) for s in ("train", "test")] == [5, 2]
 
     # crash 1: the source fails in the middle of the second train shard
-    real_load, calls = prep._load_record, []
+    real_load, calls = prep._load_motion, []
 
     def failing_load(path):
         calls.append(path)
         if len(calls) == 4:
             raise RuntimeError("simulated crash")
         return real_load(path)
-    monkeypatch.setattr(prep, "_load_record", failing_load)
+    monkeypatch.setattr(prep, "_load_motion", failing_load)
     with pytest.raises(RuntimeError):
         _prepare(root, tmp_path / "part")
     info = json.loads((tmp_path / "part" / "store.json").read_text())
     assert [s["count"] for s in info["shards"]] == [2] and info["status"] == "writing"
-    monkeypatch.setattr(prep, "_load_record", real_load)
+    monkeypatch.setattr(prep, "_load_motion", real_load)
 
     # crash 2: a failure while a shard's files are being written leaves nothing visible
     real_save, saves = sw._save_npy, []
@@ -294,3 +294,10 @@ def test_block_sampler_partitions_deterministically():
     assert order == DistributedShardSampler(n, world, 0, seed=1, block_size=k).order()
     s.set_epoch(1)
     assert s.order() != order
+
+
+def test_parallel_prepare_equals_sequential(tmp_path):
+    root = _folder(tmp_path, _sequences())
+    assert _prepare(root, tmp_path / "seq") == 0
+    assert _prepare(root, tmp_path / "par", "--workers", "2") == 0
+    _assert_same_store(tmp_path / "seq", tmp_path / "par")

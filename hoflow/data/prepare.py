@@ -2,14 +2,17 @@
 
 Sources (``--dataset``):
 
-* ``grab | dexycb | oakink | graspxl``: the real dataset loaders,
-  ``hoflow.data.LOADERS[name](root, split, **opts)``, which apply the dataset's own protocol
-  (trimming, fps, split). ``--opt KEY=VALUE`` passes loader options (e.g. ``max_files=1000``).
+* ``grab | dexycb | oakink | graspxl``: the real dataset loaders (``hoflow.data.<name>``),
+  which apply the dataset's own protocol (trimming, fps, split). ``--opt KEY=VALUE`` passes
+  loader options (e.g. ``--opt max_files=1000 --opt num_test=5000`` for GraspXL).
 * ``synthetic``: any folder of hoflow motion files (``.npz``), e.g. from ``hoflow data synth``.
-  A split's files are, in this order of preference: the entries of ``manifest.json`` whose
-  ``split`` matches; the files under ``ROOT/<split>/``; otherwise every file goes to ``train``.
-  Listing is cheap, so ``--workers`` converts in parallel and ``--resume`` skips done files
-  without reading them. (For the real loaders a resume re-iterates the skipped sequences.)
+  A split's files are, in this order of preference: the entries of ``manifest.json``
+  (``{"sequences": [{"path", "split"}, ...]}`` or a list of paths) whose ``split`` matches;
+  the files under ``ROOT/<split>/``; otherwise every file goes to ``train``.
+
+Listable sources (synthetic folders, GraspXL, and any loader module defining ``list_items`` /
+``load_item``) convert in parallel with ``--workers`` and resume without re-reading committed
+items; other loaders are iterated sequentially (a resume re-reads the committed sequences).
 
 Sequences longer than ``--frames`` are truncated, shorter ones padded by repeating the last
 frame (``length`` keeps the valid count). Default frames: the dataset protocol's
@@ -19,6 +22,9 @@ frame (``length`` keeps the valid count). Default frames: the dataset protocol's
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
+import importlib
 import itertools
 import json
 import multiprocessing as mp
@@ -50,8 +56,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard-size", type=int, default=4096, help="sequences per shard (4096)")
     p.add_argument("--splits", default="train,test", help="comma-separated splits (train,test)")
     p.add_argument("--workers", type=int, default=0,
-                   help="parallel conversion processes for synthetic/folder sources (0: none)")
-    p.add_argument("--limit", type=int, default=None, help="at most this many sequences per split")
+                   help="parallel conversion processes for listable sources (0: none)")
+    p.add_argument("--limit", type=int, default=None, help="at most this many source items per split")
     p.add_argument("--no-bps", action="store_true", help="do not compute per-object BPS codes")
     p.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
                    help="loader option for real datasets (repeatable; VALUE parsed as JSON if possible)")
@@ -89,33 +95,105 @@ def list_motion_files(root: str | os.PathLike, split: str) -> list[Path]:
     return []
 
 
-def _load_record(path: str):
+# ------------------------------------------------------------------------- item sources
+# A source is (items, load): a cheap, deterministic list of picklable items and a picklable
+# ``load(item) -> Sequence | None`` (None: the dataset's protocol skips that item). With a
+# listing, --resume jumps straight to the committed position and --workers converts in
+# parallel. Real loaders may provide ``list_items(root, split, **opts)`` and
+# ``load_item(root, item, **opts)``; GraspXL has an adapter here; otherwise the loader's
+# iterator is used sequentially (a resume then re-reads the committed sequences).
+
+def _load_motion(path: str):
     from hoflow.data.sequence import Sequence
-    from hoflow.data.store import record_from_sequence
-    return record_from_sequence(Sequence.load(path))
+    return Sequence.load(path)
 
 
-def iter_records(args, split: str, skip: int) -> tuple[Iterator[dict], int | None]:
-    """(records of ``split`` after the first ``skip``, total count if known)."""
-    from hoflow.data.store import record_from_sequence
-    limit = args.limit
+@functools.lru_cache(maxsize=4)  # per process: GraspXL files are grouped by object
+def _graspxl_object(mesh: str, name: str, num_points: int):
+    from hoflow.data import graspxl
+    return graspxl.load_object(Path(mesh), name, num_points)
+
+
+def _load_graspxl(root: str, prompt: str, num_points: int, num_test: int, item):
+    from hoflow.data import graspxl, splits
+    i, f = item
+    obj = _graspxl_object(str(graspxl.mesh_path(root, Path(f))), Path(f).parent.name, num_points)
+    return graspxl.read_graspxl_file(f, obj, prompt, splits.graspxl_split(i, num_test))
+
+
+def _graspxl_source(root: str, split: str, opts: dict):
+    from hoflow.data import graspxl, splits
+    known = {"num_test", "prompt", "num_points", "max_files"}
+    if set(opts) - known or not all(hasattr(graspxl, n) for n in (
+            "find_motion_files", "mesh_path", "load_object", "read_graspxl_file")):
+        return None  # options this adapter does not know: let the loader handle them
+    num_test = opts.get("num_test", splits.GRASPXL_NUM_TEST_FILES)
+    splits.check_split(split, "graspxl")
+    items = [(i, str(f)) for i, f in enumerate(graspxl.find_motion_files(root))
+             if split == "all" or splits.graspxl_split(i, num_test) == split]
+    items = items[:opts["max_files"]] if opts.get("max_files") is not None else items
+    return items, functools.partial(_load_graspxl, root, opts.get("prompt", graspxl.DEFAULT_PROMPT),
+                                    opts.get("num_points", 1024), num_test)
+
+
+def _source(args, split: str):
+    """(items, load) for listable sources, or None (use the loader's iterator)."""
     if args.dataset == "synthetic":
-        files = list_motion_files(args.root, split)[:limit]
-        todo = [str(f) for f in files[skip:]]
-        if args.workers and args.workers > 1 and len(todo) > 1:
-            pool = mp.get_context("spawn").Pool(args.workers)
+        return [str(f) for f in list_motion_files(args.root, split)], _load_motion
+    opts = _loader_opts(args.opt)
+    mod = importlib.import_module(f"hoflow.data.{args.dataset}")
+    if hasattr(mod, "list_items") and hasattr(mod, "load_item"):
+        items = list(mod.list_items(args.root, split, **opts))
+        return items, functools.partial(_call_load_item, args.dataset, args.root, opts)
+    if args.dataset == "graspxl":
+        return _graspxl_source(args.root, split, opts)
+    return None
 
-            def gen():
-                try:
-                    yield from pool.imap(_load_record, todo, chunksize=16)
-                finally:
-                    pool.terminate()
-            return gen(), len(files)
-        return (map(_load_record, todo)), len(files)
-    from hoflow.data import LOADERS
-    seqs = LOADERS[args.dataset](args.root, split, **_loader_opts(args.opt))
-    seqs = itertools.islice(seqs, skip, limit)  # deterministic order: skip what is committed
-    return map(record_from_sequence, seqs), limit
+
+def _call_load_item(dataset: str, root: str, opts: dict, item):
+    return importlib.import_module(f"hoflow.data.{dataset}").load_item(root, item, **opts)
+
+
+def _convert(load, pos: int, item):
+    """Worker body: item -> record with its source position (or None if skipped)."""
+    from hoflow.data.store import record_from_sequence
+    seq = load(item)
+    if seq is None:
+        return None
+    rec = record_from_sequence(seq)
+    rec["source_pos"] = pos + 1
+    return rec
+
+
+def iter_records(args, split: str, start: int) -> tuple[Iterator[dict | None], int | None]:
+    """(records of ``split`` from source position ``start`` (None = a skipped item), count)."""
+    from hoflow.data.store import record_from_sequence
+    src = _source(args, split)
+    if src is None:
+        from hoflow.data import LOADERS
+        seqs = LOADERS[args.dataset](args.root, split, **_loader_opts(args.opt))
+        seqs = itertools.islice(seqs, start, args.limit)  # deterministic order assumed
+        return (dict(record_from_sequence(s), source_pos=start + k + 1)
+                for k, s in enumerate(seqs)), None
+    items, load = src
+    items = items[:args.limit]
+    todo = list(enumerate(items))[start:]
+    if args.workers and args.workers > 1 and len(todo) > 1:
+        return _parallel(functools.partial(_star_convert, load), todo, args.workers), len(todo)
+    return (_convert(load, k, it) for k, it in todo), len(todo)
+
+
+def _star_convert(load, pair):
+    return _convert(load, *pair)
+
+
+def _parallel(fn, todo: list, workers: int) -> Iterator:
+    pool = mp.get_context("spawn").Pool(workers)
+    try:
+        yield from pool.imap(fn, todo, chunksize=8)
+    finally:
+        pool.terminate()
+        pool.join()
 
 
 def _loader_opts(opts: list[str]) -> dict:
@@ -181,13 +259,15 @@ def run(args: argparse.Namespace) -> int:
     if writer.bps_fn is None and not args.no_bps:
         print("warning: hoflow.geometry.bps unavailable; the store has no BPS codes", file=sys.stderr)
     for split in splits:
-        skip = writer.committed(split)
+        start = writer.resume_position(split)
         writer.ensure_split(split)
-        records, total = iter_records(args, split, skip)
-        with tqdm(records, total=None if total is None else max(total - skip, 0),
-                  desc=f"prepare {split}", unit="seq", dynamic_ncols=True) as bar:
-            for rec in bar:
-                writer.add(split, rec)
+        records, total = iter_records(args, split, start)
+        with contextlib.closing(records), tqdm(total=total, desc=f"prepare {split}", unit="item",
+                                               dynamic_ncols=True) as bar:
+            for rec in records:
+                if rec is not None:
+                    writer.add(split, rec)
+                bar.update(1)
         writer.flush(split)
     writer.close()
     print(f"wrote {out}: {_summary(writer.info)}")

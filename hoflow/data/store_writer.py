@@ -160,7 +160,16 @@ class StoreWriter:
 
     # -- appending ------------------------------------------------------------------------
     def committed(self, split: str) -> int:
+        """Sequences of ``split`` already committed (a resumed writer keeps them)."""
         return int(self.info["splits"].get(split, {}).get("count", 0))
+
+    def resume_position(self, split: str) -> int:
+        """Source items of ``split`` consumed by the committed shards: where to continue.
+
+        Records may carry ``source_pos`` (items consumed up to and including this one, which
+        differs from the sequence count when a source skips items); otherwise the count."""
+        ends = [s.get("source_end") for s in self.info["shards"] if s["split"] == split]
+        return int(ends[-1]) if ends and ends[-1] is not None else self.committed(split)
 
     def ensure_split(self, split: str) -> None:
         """Register ``split`` (possibly empty) so readers can open it."""
@@ -227,7 +236,8 @@ class StoreWriter:
             raise
         self.info["shards"].append({"split": split, "path": rel, "count": len(buf),
                                     "objects": [n_obj, n_obj + len(new_objs)],
-                                    "prompts": [n_prompt, n_prompt + len(new_prompts)]})
+                                    "prompts": [n_prompt, n_prompt + len(new_prompts)],
+                                    "source_end": buf[-1].get("source_pos")})
         self.info["splits"].setdefault(split, {"count": 0})["count"] += len(buf)
         self.info["num_objects"] += len(new_objs)
         self.info["num_prompts"] += len(new_prompts)
