@@ -221,7 +221,7 @@ def mirror_sequence(seq: Sequence) -> Sequence:
     for s, h in seq.hands.items():
         other = "left" if s == "right" else "right"
         m = M.mirror_hand_params(h.global_orient, h.hand_pose, h.transl)
-        go, hp, tr = (np.asarray(getattr(x, "numpy", lambda: x)()) for x in m)
+        go, hp, tr = (np.asarray(x) for x in m)
         hands[other] = replace(h, global_orient=go, hand_pose=hp.reshape(-1, 45), transl=tr,
                                rest_wrist=None if h.rest_wrist is None
                                else h.rest_wrist * np.array([-1, 1, 1], np.float32))
