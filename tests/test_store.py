@@ -5,6 +5,7 @@ numpy padding, brute-force BPS distances, and torch's own DistributedSampler.
 """
 
 import json
+import os
 import pickle
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from hoflow.data.torch_dataset import DistributedShardSampler, StoreDataset, mak
 from hoflow.errors import InputError, OutputExistsError
 
 F = 16  # store length in these tests (the protocol's 160 is just a parameter)
+SHARED = Path(os.environ.get("HOFLOW_SHARED_DATA", "/work/shared/data"))
 
 
 def _objects():
@@ -130,6 +132,17 @@ def test_roundtrip_padding_tables_and_bps(tmp_path, monkeypatch):
     b = sp.batch([6, 0, 4, 2], ["length", "right_transl"])
     assert b["length"].tolist() == [16, 7, 12, 16]
     np.testing.assert_array_equal(b["right_transl"][1], _pad(seqs[0].hands["right"].transl, F))
+
+
+def test_right_hand_only_store(tmp_path):
+    seqs = [s for s in _sequences() if "left" not in s.hands]
+    store = _write(tmp_path / "r", seqs, bps_fn=False, hands=("right",))
+    sp = store.split("train")
+    assert "left_present" in sp.fields and "left_hand_pose" not in sp.fields
+    assert not sp[0]["left_present"] and set(sp.sequence(0).hands) == {"right"}
+    np.testing.assert_array_equal(sp[1]["right_transl"], _pad(seqs[1].hands["right"].transl, F))
+    with pytest.raises(InputError, match="left hand"):
+        _write(tmp_path / "r2", _sequences()[:2], bps_fn=False, hands=("right",))
 
 
 def _folder(tmp_path, seqs):
@@ -301,3 +314,28 @@ def test_parallel_prepare_equals_sequential(tmp_path):
     assert _prepare(root, tmp_path / "seq") == 0
     assert _prepare(root, tmp_path / "par", "--workers", "2") == 0
     _assert_same_store(tmp_path / "seq", tmp_path / "par")
+
+
+@pytest.mark.shared_data
+@pytest.mark.skipif(not (SHARED / "graspxl_example").is_dir(), reason="shared/data not present")
+def test_real_graspxl_examples_through_the_store(tmp_path):
+    """The GraspXL adapter (listable, parallel-capable) equals iterating the real loader."""
+    from hoflow.data import LOADERS
+    root = SHARED / "graspxl_example"
+    base = ["data", "prepare", "--dataset", "graspxl", "--root", str(root), "--shard-size", "64",
+            "--no-bps", "--opt", "num_test=32"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    assert main(base + ["--out", str(tmp_path / "b"), "--opt", "progress=false"]) == 0  # loader
+    _assert_same_store(tmp_path / "a", tmp_path / "b")
+    store = Store(tmp_path / "a")
+    assert store.frames == 160 and len(store.objects) == 30
+    test = store.split("test")
+    ref = list(LOADERS["graspxl"](root, "test", num_test=32))
+    assert len(test) == len(ref) == 32
+    for i in (0, 13, 31):
+        it, s = test[i], ref[i]
+        n = s.num_frames
+        assert it["length"] == min(n, 160) and it["num_frames"] == n
+        np.testing.assert_array_equal(it["right_hand_pose"], _pad(s.hands["right"].hand_pose, 160))
+        np.testing.assert_array_equal(it["object_transl"], _pad(s.object_pose[:, :3, 3], 160))
+        assert not it["left_present"] and test.metadata(i) == s.metadata

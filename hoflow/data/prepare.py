@@ -58,6 +58,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=0,
                    help="parallel conversion processes for listable sources (0: none)")
     p.add_argument("--limit", type=int, default=None, help="at most this many source items per split")
+    p.add_argument("--hands", default="right,left",
+                   help="hands whose parameter columns are stored (right,left); 'right' halves "
+                   "the size of right-hand-only data such as GraspXL")
     p.add_argument("--no-bps", action="store_true", help="do not compute per-object BPS codes")
     p.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
                    help="loader option for real datasets (repeatable; VALUE parsed as JSON if possible)")
@@ -255,7 +258,8 @@ def run(args: argparse.Namespace) -> int:
                   "options": {"splits": splits, "limit": args.limit, "opts": args.opt}}
     writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
                          force=args.force, resume=args.resume, provenance=provenance,
-                         bps_fn=False if args.no_bps else None)
+                         bps_fn=False if args.no_bps else None,
+                         hands=tuple(h for h in args.hands.split(",") if h))
     if writer.bps_fn is None and not args.no_bps:
         print("warning: hoflow.geometry.bps unavailable; the store has no BPS codes", file=sys.stderr)
     for split in splits:

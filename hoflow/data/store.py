@@ -34,6 +34,8 @@ Per-sequence fields (F = ``frames``, 160 by the HO-Flow protocol; 96 for DexYCB)
     {right,left}_global_orient (F,3), _hand_pose (F,45), _transl (F,3), _betas (10,), float32
                                   MANO-convention parameters; zeros where the hand is absent
     {right,left}_contact (F,), bool   per-frame hand-object contact (False where not given)
+                                  (a store written with ``--hands right`` has no left columns
+                                  except ``left_present``; ``store.json["hands"]`` lists them)
 
 ``convention_id`` indexes ``store.json["conventions"]``: deduplicated per-hand flags of
 :class:`hoflow.data.sequence.HandParams` (flat_hand_mean, pca_expanded, hand_model, rest_wrist,
@@ -73,8 +75,11 @@ __all__ = ["Store", "Split", "ObjectTable", "StoreWriter", "ObjectEntry", "field
            "pad_frames", "read_info", "record_from_sequence", "FORMAT_VERSION"]
 
 
-def field_spec(frames: int) -> dict[str, dict]:
-    """Schema of the per-sequence fields: name -> {dtype, shape (per sequence), per_frame}."""
+def field_spec(frames: int, hands: tuple[str, ...] = SIDES) -> dict[str, dict]:
+    """Schema of the per-sequence fields: name -> {dtype, shape (per sequence), per_frame}.
+
+    ``hands`` limits the per-hand parameter columns (``{side}_present`` is always there):
+    ``("right",)`` halves the size of right-hand-only data such as GraspXL."""
     spec = {
         "length": ("int32", (), False), "num_frames": ("int32", (), False),
         "fps": ("float32", (), False), "object_id": ("int32", (), False),
@@ -84,6 +89,8 @@ def field_spec(frames: int) -> dict[str, dict]:
     }
     for s in SIDES:
         spec[f"{s}_present"] = ("bool", (), False)
+        if s not in hands:
+            continue
         spec[f"{s}_global_orient"] = ("float32", (frames, 3), True)
         spec[f"{s}_hand_pose"] = ("float32", (frames, 45), True)
         spec[f"{s}_transl"] = ("float32", (frames, 3), True)
@@ -272,7 +279,7 @@ class Split:
         conv = self.store.info["conventions"][int(it["convention_id"])]
         hands = {}
         for s in SIDES:
-            if not bool(it[f"{s}_present"]):
+            if not bool(it[f"{s}_present"]) or f"{s}_hand_pose" not in it:
                 continue
             c = conv.get(s, {})
             rw = c.get("rest_wrist")

@@ -88,7 +88,9 @@ class StoreWriter:
     def __init__(self, path: str | os.PathLike, *, dataset: str, frames: int = 160,
                  shard_size: int = 4096, force: bool = False, resume: bool = False,
                  provenance: dict | None = None, bps_fn: Callable | None | bool = None,
-                 object_points: int = OBJECT_POINTS):
+                 object_points: int = OBJECT_POINTS, hands: tuple[str, ...] = SIDES):
+        if not hands or any(h not in SIDES for h in hands):
+            raise InputError("store", "hands", f"a non-empty subset of {SIDES}", got=hands)
         if frames < 1 or shard_size < 1:
             raise InputError("store", "frames/shard_size", "positive integers",
                              got=f"{frames}/{shard_size}")
@@ -97,7 +99,8 @@ class StoreWriter:
         self._buffers: dict[str, list[dict]] = {}
         if resume and (self.path / "store.json").is_file():
             self.info = read_info(self.path)
-            want = {"dataset": dataset, "frames": frames, "shard_size": shard_size}
+            want = {"dataset": dataset, "frames": frames, "shard_size": shard_size,
+                    "hands": list(hands)}
             for k, v in want.items():
                 if self.info.get(k) != v:
                     raise InputError(self.path / "store.json", k, f"{v!r} to resume this store",
@@ -109,7 +112,8 @@ class StoreWriter:
         self.info = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "writing",
             "dataset": dataset, "frames": frames, "shard_size": shard_size,
-            "fields": field_spec(frames), "object_points": object_points, "bps_dim": None,
+            "hands": list(hands), "fields": field_spec(frames, tuple(hands)),
+            "object_points": object_points, "bps_dim": None,
             "splits": {}, "shards": [], "num_objects": 0, "num_prompts": 0,
             "conventions": [], "extra": {},
             "provenance": dict(provenance or {}, created=time.strftime("%Y-%m-%dT%H:%M:%SZ",
@@ -197,6 +201,10 @@ class StoreWriter:
         n_conv = len(conventions)
         for i, rec in enumerate(buf):
             for k, a in rec["arrays"].items():
+                if k not in spec:  # a hand this store does not keep
+                    raise InputError(_source(rec), k.split("_")[0] + " hand",
+                                     f"only the hands {self.info['hands']} kept by this store "
+                                     "(prepare with --hands right,left)", got="present")
                 cols[k][i] = pad_frames(a, frames) if spec[k]["per_frame"] else a
             cols["object_id"][i] = self._object_id(rec["object"], n_obj, new_objs)
             prompt = rec.get("prompt") or ""
@@ -256,8 +264,11 @@ class StoreWriter:
             while f"{obj.name}#{k}" in self._obj_index:
                 k += 1
             name = f"{obj.name}#{k}"
-            warnings.warn(f"object {obj.name!r}: a different mesh under the same name; "
-                          f"stored as {name!r}", stacklevel=3)
+            self.info["object_name_collisions"] = self.info.get("object_name_collisions", 0) + 1
+            if self.info["object_name_collisions"] == 1:  # once: GraspXL can have millions
+                warnings.warn(f"object {obj.name!r}: a different mesh under the same name; "
+                              f"stored as {name!r} (counted in store.json "
+                              "object_name_collisions)", stacklevel=3)
         pts = obj.points if obj.points is not None else _sample_points(
             obj, self.info["object_points"])
         pts = np.asarray(pts, np.float32)
@@ -297,6 +308,11 @@ class StoreWriter:
         if complete:
             self.info["status"] = "complete"
         self._commit_info()
+
+
+def _source(rec: dict) -> str:
+    meta = rec.get("meta") or {}
+    return str(meta.get("source", "sequence")) if isinstance(meta, dict) else "sequence"
 
 
 def _jsonable(x: Any) -> Any:
