@@ -180,3 +180,20 @@ def test_hand_output_keeps_the_wrist_where_the_data_put_it():
     np.testing.assert_allclose(verts[:, 0].numpy(), h.rest_wrist + h.transl, atol=1e-6)
     left = seq.hand_vertices(_WristOnlyHand([0.3, -0.2, 0.1]), "left")  # no rest_wrist recorded
     np.testing.assert_allclose(left[:, 0].numpy(), np.array([0.3, -0.2, 0.1]) + seq.hands["left"].transl, atol=1e-6)
+
+
+def test_inspect_describes_files_and_folders(tmp_path, capsys):
+    from hoflow.data.inspect import describe, describe_motion
+
+    seq = make_seq(n=7)
+    seq.save(tmp_path / "a.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    text = describe_motion(tmp_path / "a.npz")
+    assert "'lift the mug'" in text and "7 at 20 fps (0.35 s)" in text
+    assert "mug (8 vertices, 12 faces, 1024 points, extent 10.0 x 10.0 x 10.0 cm)" in text
+    assert "contact in %d/7 frames" % seq.hands["right"].contact.sum() in text
+    lines = describe(tmp_path).splitlines()
+    assert lines[0].endswith("7 frames @ 20 fps, mug, hands right+left, 'lift the mug'")
+    assert "INVALID" in lines[1] and "not a zip archive" in lines[1]
+    with pytest.raises(InputError, match="no such file or folder"):
+        describe(tmp_path / "missing")

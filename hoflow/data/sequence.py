@@ -381,6 +381,10 @@ class Sequence:
         p = Path(path)
         if not p.is_file():
             raise InputError(p, None, "an existing hoflow motion file (.npz)", got="no such file")
+        import zipfile
+        if not zipfile.is_zipfile(p):
+            raise InputError(p, None, "a hoflow motion file (.npz, a zip archive)",
+                             got="not a zip archive")
         try:
             with np.load(p, allow_pickle=False) as z:
                 return cls.from_arrays(z, source=str(p))
