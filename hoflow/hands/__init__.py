@@ -55,5 +55,8 @@ def load_hand(kind: str = "builtin", side: str = "right", mano_dir: str | None =
             raise InputError("--hand mano", "mano_dir",
                              "a folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (pass --mano-dir or "
                              "set HOFLOW_MANO_DIR; download from mano.is.tue.mpg.de)")
+        # hoflow's pose convention is absolute w.r.t. the flat hand (see hands/base.py), so
+        # MANO defaults to flat_hand_mean=True here (smplx's own default is False).
+        kwargs.setdefault("flat_hand_mean", True)
         return MANO.from_dir(mano_dir, side=side, **kwargs)
     raise InputError("load_hand", "kind", "'builtin', 'mano' or 'auto'", got=repr(kind))
