@@ -339,3 +339,65 @@ def test_real_graspxl_examples_through_the_store(tmp_path):
         np.testing.assert_array_equal(it["right_hand_pose"], _pad(s.hands["right"].hand_pose, 160))
         np.testing.assert_array_equal(it["object_transl"], _pad(s.object_pose[:, :3, 3], 160))
         assert not it["left_present"] and test.metadata(i) == s.metadata
+
+
+def _assert_sequence_equal(a: Sequence, b: Sequence, frames: int):
+    """``a`` (from the store) equals ``b`` (from the loader) over the kept frames."""
+    m = min(b.num_frames, frames)
+    assert a.num_frames == m and a.text == b.text and a.fps == pytest.approx(b.fps)
+    np.testing.assert_array_equal(a.object_pose, b.object_pose[:m])
+    assert a.object.name == b.object.name
+    np.testing.assert_array_equal(a.object.vertices, b.object.vertices)
+    np.testing.assert_array_equal(a.object.faces, b.object.faces)
+    np.testing.assert_array_equal(a.object.points, b.object.points)
+    assert set(a.hands) == set(b.hands)
+    for side, h in b.hands.items():
+        g = a.hands[side]
+        for k in ("global_orient", "hand_pose", "transl"):
+            np.testing.assert_array_equal(getattr(g, k), getattr(h, k)[:m])
+        np.testing.assert_array_equal(g.betas, h.betas)
+        assert (g.flat_hand_mean, g.hand_model) == (h.flat_hand_mean, h.hand_model)
+        for k in ("rest_wrist", "contact"):
+            x, y = getattr(g, k), getattr(h, k)
+            assert (x is None) == (y is None)
+            if y is not None:
+                np.testing.assert_array_equal(x, y if k == "rest_wrist" else y[:m])
+    assert a.metadata == json.loads(json.dumps(b.metadata))
+
+
+@pytest.mark.parametrize("dataset", ["grab", "dexycb", "oakink", "graspxl"])
+def test_dataset_fixtures_round_trip_through_the_store(dataset, tmp_path, monkeypatch):
+    """Fixtures in each real format -> loader -> `hoflow data prepare` -> store == loader."""
+    from hoflow.data import LOADERS
+    from hoflow.data.splits import PROTOCOLS
+    from tests.fixtures import datasets as FX
+    from tests.fixtures.mano_fixture import write_fake_mano_dir
+    monkeypatch.delenv("HOFLOW_MANO_DIR", raising=False)
+    opts: dict = {}
+    if dataset == "grab":  # the test split's files carry full poses: no MANO needed
+        root, splits, opts = FX.write_grab(tmp_path / "raw")["root"], ["test"], {"fps": None}
+    elif dataset == "dexycb":
+        root, splits = FX.write_dexycb(tmp_path / "raw")["root"], ["train", "test"]
+        opts = {"mano_dir": str(write_fake_mano_dir(tmp_path / "mano"))}
+    elif dataset == "oakink":
+        FX.write_oakink(tmp_path / "raw")
+        root, splits = tmp_path / "raw", ["test"]
+    else:
+        root, splits, opts = FX.write_graspxl(tmp_path / "raw")["root"], ["train", "test"], {"num_test": 1}
+    argv = ["data", "prepare", "--dataset", dataset, "--root", str(root), "--out",
+            str(tmp_path / "store"), "--splits", ",".join(splits), "--shard-size", "1", "--no-bps"]
+    for k, v in opts.items():
+        argv += ["--opt", f"{k}={v if isinstance(v, str) else json.dumps(v)}"]  # None -> null
+    assert main(argv) == 0
+    store = Store(tmp_path / "store")
+    frames = PROTOCOLS[dataset].max_frames
+    assert store.frames == frames
+    for split in splits:
+        ref = list(LOADERS[dataset](root, split, **opts))
+        sp = store.split(split)
+        assert len(sp) == len(ref) > 0
+        for i, s in enumerate(ref):
+            _assert_sequence_equal(sp.sequence(i), s, frames)
+    if dataset == "graspxl":  # a skipped file (non-zero angle) advances the resume position
+        ends = [s["source_end"] for s in store.info["shards"] if s["split"] == "train"]
+        assert ends == [2, 3]  # train item 0 (2nd file of object 0) is the skipped one
