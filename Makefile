@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PIP_FLAGS ?= --disable-pip-version-check --progress-bar off
 
-.PHONY: demo test install clean bench
+.PHONY: demo test install clean bench chromium
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -16,12 +16,18 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install $(PIP_FLAGS) "torch==2.13.0" -e ".[all,dev]"
 	@touch $(STAMP)
 
+# Headless Chromium for the viewer's browser tests (Debian package; skipped cleanly if absent).
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+	  && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) \
+	  >/dev/null 2>&1; } || echo "note: chromium not installed; browser tests will be skipped"
+
 install: $(STAMP)
 
 demo: install
 	$(BIN)/hoflow demo
 
-test: install
+test: install chromium
 	$(BIN)/python -m pytest -q
 
 bench: install
