@@ -1,0 +1,225 @@
+"""Typed, JSON-able configs for every model, with named presets.
+
+A checkpoint stores ``to_dict(cfg)`` (plain dicts / lists / numbers / strings, no pickled
+objects) and is rebuilt with ``VAEConfig.from_dict(d)``: a downloaded checkpoint never needs
+code execution to describe its model.
+
+Sections (append new model configs in their own section, same style):
+
+1. generic helpers: :func:`to_dict`, :func:`from_dict` for any (nested) config dataclass
+2. Inter-VAE: :class:`PointNetConfig`, :class:`VAELossConfig`, :class:`VAEConfig`,
+   presets ``tiny`` / ``small`` / ``paper`` in :data:`VAE_PRESETS`, :func:`get_vae_config`
+3. (reserved) flow model: ``FlowConfig`` + ``FLOW_PRESETS`` + ``get_flow_config``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Callable, TypeVar
+
+from hoflow.errors import InputError
+
+T = TypeVar("T")
+
+# =============================================================================================
+# 1. Generic helpers
+# =============================================================================================
+
+
+def to_dict(cfg: Any) -> dict:
+    """A config dataclass (nested allowed) -> plain JSON-able dict (tuples become lists)."""
+    if not dataclasses.is_dataclass(cfg):
+        raise TypeError(f"to_dict expects a config dataclass, got {type(cfg).__name__}")
+    return {f.name: _plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return to_dict(value)
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def from_dict(cls: type[T], data: dict, source: str = "config") -> T:
+    """Rebuild config dataclass ``cls`` from :func:`to_dict` output.
+
+    Missing keys take the class defaults (so old checkpoints load after a field is added);
+    unknown keys are an :class:`InputError` (a typo must not be silently ignored).
+    """
+    if not isinstance(data, dict):
+        raise InputError(source, None, f"a dict for {cls.__name__}", got=type(data).__name__)
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise InputError(source, unknown[0], f"one of the {cls.__name__} fields {sorted(names)}")
+    kwargs = {k: _typed(hints[k], v, f"{source}.{k}") for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _typed(hint: Any, value: Any, source: str) -> Any:
+    """Convert a plain value back to the annotated type (nested dataclasses, tuples)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return value if value is None else _typed(args[0], value, source)
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value, source)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise InputError(source, None, "a list", got=type(value).__name__)
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_typed(args[0], v, source) for v in value)
+        return tuple(_typed(a, v, source) for a, v in zip(args, value))
+    return value
+
+
+def _replace_nested(cfg: T, overrides: dict, source: str) -> T:
+    """``dataclasses.replace`` where a dict value partially overrides a nested config."""
+    names = {f.name for f in dataclasses.fields(cfg)}  # type: ignore[arg-type]
+    changes = {}
+    for key, value in overrides.items():
+        if key not in names:
+            raise InputError(source, key, f"one of the {type(cfg).__name__} fields {sorted(names)}")
+        current = getattr(cfg, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            value = _replace_nested(current, value, f"{source}.{key}")
+        changes[key] = value
+    return dataclasses.replace(cfg, **changes)  # type: ignore[type-var]
+
+
+# =============================================================================================
+# 2. Inter-VAE
+# =============================================================================================
+
+
+@dataclass(frozen=True)
+class PointNetConfig:
+    """PointNet++ spatial encoder (three set-abstraction layers + a global layer).
+
+    Radii are FRACTIONS of the object's bounding radius (max distance of its canonical points
+    from their centroid), not metres: objects span 3-25 cm, so one metric radius would make
+    neighbourhoods empty on a small object and cover all of a large one.
+    """
+
+    sa_npoints: tuple[int, ...] = (512, 128, 32)        # centroids per SA layer (FPS)
+    sa_radii: tuple[float, ...] = (0.2, 0.4, 0.8)       # ball radius / object radius
+    sa_nsamples: tuple[int, ...] = (32, 64, 32)         # neighbours per ball
+    sa_mlps: tuple[tuple[int, ...], ...] = ((64, 64, 128), (128, 128, 256), (256, 256, 512))
+    global_mlp: tuple[int, ...] = (512, 768)            # last width = frame feature size
+    cache_size: int = 4096                              # objects kept in the grouping LRU
+
+
+@dataclass(frozen=True)
+class VAELossConfig:
+    """Weights of the Inter-VAE objective (paper eq. vae_loss: all 1, beta 1e-4)."""
+
+    w_pose: float = 1.0        # L1 on the 16 joint 6D rotations
+    w_trans: float = 1.0       # L1 on the hand translation relative to the object (m)
+    w_mesh: float = 1.0        # L1 on hand vertices (m), through the HandModel
+    w_obj_rot: float = 1.0     # L1 on the object 6D rotation
+    w_obj_trans: float = 1.0   # L1 on the object translation relative to frame 0 (m)
+    beta_kl: float = 1e-4      # weight of KL_h + KL_o
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    """Inter-VAE sizes. ``frames`` must be divisible by 4 (two stride-2 stages)."""
+
+    name: str = "paper"
+    num_points: int = 1024              # canonical object points per sequence
+    frames: int = 160                   # training sequence length (padded)
+    pointnet: PointNetConfig = field(default_factory=PointNetConfig)
+    branch_dim: int = 256               # frame feature + descriptor -> 2 MLP layers -> this
+    hidden_dim: int = 512               # temporal conv width
+    res_depth: int = 3                  # dilated residual blocks per down/up stage
+    dilation_growth: int = 3            # dilations 1, 3, 9, ... inside a stage
+    latent_dim: int = 32                # per branch, per latent step (N/4 steps)
+    # 'translation': the whole scene is shifted so the object starts at the origin (rotation
+    # kept, so gravity and the global-rotation augmentation stay meaningful); 'full': the
+    # whole scene is expressed in the object's frame-0 frame (frame-0 object pose = identity).
+    object_relative: str = "translation"
+    loss: VAELossConfig = field(default_factory=VAELossConfig)
+
+    @property
+    def frame_dim(self) -> int:
+        """Size of the shared per-frame PointNet++ feature (768 in the paper)."""
+        return int(self.pointnet.global_mlp[-1])
+
+    def validate(self, source: str = "VAEConfig") -> "VAEConfig":
+        p = self.pointnet
+        n_layers = len(p.sa_npoints)
+        if not (len(p.sa_radii) == len(p.sa_nsamples) == len(p.sa_mlps) == n_layers):
+            raise InputError(source, "pointnet", "sa_npoints/sa_radii/sa_nsamples/sa_mlps of "
+                             "equal length", got=(len(p.sa_npoints), len(p.sa_radii),
+                                                  len(p.sa_nsamples), len(p.sa_mlps)))
+        if list(p.sa_npoints) != sorted(p.sa_npoints, reverse=True) or p.sa_npoints[0] > self.num_points:
+            raise InputError(source, "pointnet.sa_npoints",
+                             f"decreasing centroid counts <= num_points={self.num_points}",
+                             got=p.sa_npoints)
+        if self.frames % 4:
+            raise InputError(source, "frames", "a multiple of 4", got=self.frames)
+        if self.object_relative not in ("translation", "full"):
+            raise InputError(source, "object_relative", "'translation' or 'full'",
+                             got=repr(self.object_relative))
+        return self
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "checkpoint config") -> "VAEConfig":
+        return from_dict(cls, data, source).validate(source)
+
+
+def _vae_tiny() -> VAEConfig:
+    # For tests: a few ms per sequence on a CPU. Works with as few as 64 object points.
+    return VAEConfig(
+        name="tiny", num_points=128, frames=16,
+        pointnet=PointNetConfig(sa_npoints=(32, 16, 8), sa_radii=(0.3, 0.6, 1.0),
+                                sa_nsamples=(8, 8, 4), sa_mlps=((16, 16), (16, 32), (32, 32)),
+                                global_mlp=(32, 32), cache_size=64),
+        branch_dim=32, hidden_dim=32, res_depth=1, latent_dim=8)
+
+
+def _vae_small() -> VAEConfig:
+    # Trains on a 2-core CPU in about an hour on a few thousand 160-frame sequences:
+    # the per-frame PointNet++ dominates, so its first layer keeps few centroids.
+    return VAEConfig(
+        name="small", num_points=1024, frames=160,
+        pointnet=PointNetConfig(sa_npoints=(32, 16, 8), sa_radii=(0.3, 0.6, 1.0),
+                                sa_nsamples=(16, 8, 8), sa_mlps=((32, 32), (64, 64), (128, 128)),
+                                global_mlp=(128, 256), cache_size=4096),
+        branch_dim=128, hidden_dim=128, res_depth=2, latent_dim=32)
+
+
+def _vae_paper() -> VAEConfig:
+    # The paper's sizes: 1024 points, 768-d frame feature, 256-d branch features, hidden 512,
+    # latent N/4 x 32 per branch. SA widths follow PointNet++ SSG (the paper gives no widths).
+    return VAEConfig(name="paper")
+
+
+VAE_PRESETS: dict[str, Callable[[], VAEConfig]] = {
+    "tiny": _vae_tiny, "small": _vae_small, "paper": _vae_paper,
+}
+
+
+def get_vae_config(name: str, **overrides: Any) -> VAEConfig:
+    """A preset by name, with optional field overrides (a dict value partially overrides a
+    nested config, e.g. ``get_vae_config('small', loss={'w_mesh': 10.0})``)."""
+    if name not in VAE_PRESETS:
+        raise InputError("--preset", None, f"one of {sorted(VAE_PRESETS)}", got=repr(name))
+    cfg = VAE_PRESETS[name]()
+    if overrides:
+        cfg = _replace_nested(cfg, overrides, f"preset {name}")
+    return cfg.validate(f"preset {name}")
+
+
+# =============================================================================================
+# 3. Flow model (reserved: FlowConfig, FLOW_PRESETS, get_flow_config go here)
+# =============================================================================================

@@ -1,0 +1,116 @@
+"""Inter-VAE objective (paper eq. vae_loss): L1 reconstruction terms + beta * (KL_h + KL_o).
+
+    L = w_pose L_pose + w_trans L_trans + w_mesh L_mesh + w_obj_rot L_obj-rot
+        + w_obj_trans L_obj-trans + beta (KL_h + KL_o)
+
+Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e-4):
+
+* Every L1 is a mean absolute error over VALID frames (padded frames are excluded) and over
+  the term's channels: 6D entries for rotations, metres for translations and vertices.
+* ``L_mesh`` runs both the decoded and the ground-truth MANO parameters through the
+  HandModel with translation ``transl_rel`` (hand minus object translation). Using the
+  decoded object translation instead would let hand-mesh gradients reach the object branch,
+  which the paper's stop-gradient on z_o is meant to prevent.
+* KL per latent element ``0.5 (mu^2 + sigma^2 - 1 - log sigma^2)``, averaged over latent
+  elements whose 4-frame window holds at least one valid frame (mean, not sum, as in MLD /
+  MoMask, whose beta = 1e-4 assumes this normalisation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from torch import Tensor
+
+from hoflow.config import VAELossConfig
+from hoflow.hands.base import HandModel
+from hoflow.models.features import hand_from_target
+from hoflow.models.vae import VAEOutput
+
+__all__ = ["VAELosses", "kl_to_standard_normal", "masked_l1", "vae_losses"]
+
+
+@dataclass
+class VAELosses:
+    """Each term (scalar tensors, unweighted) and the weighted ``total``."""
+
+    total: Tensor
+    pose: Tensor
+    trans: Tensor
+    mesh: Tensor
+    obj_rot: Tensor
+    obj_trans: Tensor
+    kl_o: Tensor
+    kl_h: Tensor
+
+    def as_dict(self) -> dict[str, float]:
+        """Plain floats for logging (one device sync)."""
+        vals = torch.stack([getattr(self, f.name).detach().float() for f in fields(self)])
+        return dict(zip([f.name for f in fields(self)], vals.cpu().tolist()))
+
+
+def masked_l1(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
+    """Mean |pred - target| over valid frames and all channels.
+
+    pred, target (B,N,...); valid (B,N) bool. Returns a scalar (0 if no frame is valid)."""
+    err = (pred - target).abs().flatten(2).mean(-1)                # (B,N)
+    w = valid.to(err.dtype)
+    return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
+def kl_to_standard_normal(mu: Tensor, logvar: Tensor, valid_steps: Tensor | None = None) -> Tensor:
+    """KL(N(mu, exp(logvar)) || N(0, I)) averaged per latent element.
+
+    mu, logvar (B,L,Z); valid_steps (B,L) bool or None (all)."""
+    kl = 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).mean(-1)   # (B,L)
+    if valid_steps is None:
+        return kl.mean()
+    w = valid_steps.to(kl.dtype)
+    return (kl * w).sum() / w.sum().clamp_min(1.0)
+
+
+def latent_valid(valid: Tensor, stride: int = 4) -> Tensor:
+    """(B,N) frame mask -> (B,N/stride) latent-step mask: any valid frame in the window."""
+    B, N = valid.shape
+    return valid.reshape(B, N // stride, stride).any(-1)
+
+
+def hand_vertices(hand_model: HandModel, global_orient: Tensor, hand_pose: Tensor,
+                  transl: Tensor, betas: Tensor | None) -> Tensor:
+    """(M,3), (M,45), (M,3), (M,10) -> (M,V,3) vertices (metres)."""
+    return hand_model(global_orient, hand_pose, transl, betas).vertices
+
+
+def vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VAELosses:
+    """All Inter-VAE terms for a forward pass ``out`` of :class:`InterVAE`."""
+    valid, feats = out.valid, out.features
+    tgt_h = feats.hand_target
+    pose = masked_l1(out.hand[..., :96], tgt_h[..., :96], valid)
+    trans = masked_l1(out.hand[..., 96:], tgt_h[..., 96:], valid)
+    obj_rot = masked_l1(out.object[..., :6], feats.object[..., :6], valid)
+    obj_trans = masked_l1(out.object[..., 6:9], feats.object[..., 6:9], valid)
+
+    if cfg.w_mesh > 0 and bool(valid.any()):
+        B, N = valid.shape
+        sel = valid.reshape(-1)
+        pred = hand_from_target(out.hand.reshape(B * N, -1)[sel])
+        betas = None if out.betas is None else out.betas[:, None].expand(B, N, -1).reshape(
+            B * N, -1)[sel]
+        v_pred = hand_vertices(hand_model, pred["global_orient"], pred["hand_pose"],
+                               pred["transl_rel"], betas)
+        with torch.no_grad():
+            tgt = hand_from_target(tgt_h.reshape(B * N, -1)[sel])
+            v_true = hand_vertices(hand_model, tgt["global_orient"], tgt["hand_pose"],
+                                   tgt["transl_rel"], betas)
+        mesh = (v_pred - v_true).abs().mean()
+    else:
+        mesh = out.hand.new_zeros(())
+
+    steps = latent_valid(valid)
+    kl_o = kl_to_standard_normal(out.mu_o, out.logvar_o, steps)
+    kl_h = kl_to_standard_normal(out.mu_h, out.logvar_h, steps)
+    total = (cfg.w_pose * pose + cfg.w_trans * trans + cfg.w_mesh * mesh
+             + cfg.w_obj_rot * obj_rot + cfg.w_obj_trans * obj_trans
+             + cfg.beta_kl * (kl_o + kl_h))
+    return VAELosses(total, pose, trans, mesh, obj_rot, obj_trans, kl_o, kl_h)
