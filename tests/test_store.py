@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from hoflow.cli import main
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
-from hoflow.data.store import Store, StoreWriter, record_from_sequence
+from hoflow.data.store import Store, StoreWriter, describe_store, record_from_sequence
 from hoflow.data.torch_dataset import DistributedShardSampler, StoreDataset, make_loader
 from hoflow.errors import InputError, OutputExistsError
 
@@ -128,6 +128,8 @@ def test_roundtrip_padding_tables_and_bps(tmp_path, monkeypatch):
             if h.contact is not None:
                 np.testing.assert_array_equal(rh.contact, h.contact[:m])
             assert (rh.rest_wrist is None) == (h.rest_wrist is None)
+    text = describe_store(tmp_path / "s")
+    assert "split train: 7 sequences" in text and "1/11.0/16, 1 truncated"  # (7+16+16+1+12+9+16)/7 in text
     # batched gather across shards keeps the requested order
     b = sp.batch([6, 0, 4, 2], ["length", "right_transl"])
     assert b["length"].tolist() == [16, 7, 12, 16]

@@ -385,6 +385,34 @@ class Store:
             mm[...] = a
 
 
+def describe_store(path: str | os.PathLike) -> str:
+    """A human summary of a store (for ``hoflow data inspect STORE``)."""
+    st = Store(path)
+    info = st.info
+    size = sum(f.stat().st_size for f in st.path.rglob("*") if f.is_file())
+    prov = info.get("provenance", {})
+    lines = [f"{st.path}: hoflow store v{info['format_version']} ({info['status']}), dataset "
+             f"{info['dataset']}, F={info['frames']} frames, hands {info.get('hands')}, "
+             f"{size / 2**20:.1f} MiB",
+             f"  objects {info['num_objects']} (BPS dim {info['bps_dim']}), prompts "
+             f"{info['num_prompts']}, hand conventions {len(info['conventions'])}, shards "
+             f"{len(info['shards'])} of <= {info['shard_size']}"]
+    for name in st.splits:
+        sp = st.split(name)
+        n = len(sp)
+        extra = sorted(info.get("extra", {}).get(name, {}))
+        desc = f"  split {name}: {n} sequences"
+        if n:
+            L = sp.columns["length"].take(np.arange(n))
+            raw = sp.columns["num_frames"].take(np.arange(n))
+            desc += (f"; valid length min/mean/max {L.min()}/{L.mean():.1f}/{L.max()}, "
+                     f"{int((raw > info['frames']).sum())} truncated")
+        lines.append(desc + (f"; extra arrays {extra}" if extra else ""))
+    lines.append(f"  source {prov.get('source_root')} (hoflow {prov.get('hoflow_version')}), "
+                 f"created {prov.get('created')}, updated {prov.get('updated')}")
+    return "\n".join(lines)
+
+
 # The writer lives in its own module (hoflow.data.store_writer); re-exported for one import path.
 from hoflow.data.store_writer import (ObjectEntry, StoreWriter,  # noqa: E402
                                       record_from_sequence)
