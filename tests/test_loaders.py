@@ -250,3 +250,51 @@ def test_split_tables_match_the_protocol():
     capped = list(S.cap_per_prompt(["a1", "a2", "b1", "a3", "b2"], 2, lambda x: x[0]))
     assert capped == ["a1", "a2", "b1", "b2"]
     assert S.graspxl_split(4999) == "test" and S.graspxl_split(5000) == "train"
+
+
+# --------------------------------------------------------------------------- hands vs smplx
+
+def test_graspxl_hands_match_the_official_viewer_recipe(tmp_path):
+    """Sequence.hand_vertices(MANO flat) == smplx MANO(flat_hand_mean=False) fed the raw file
+    (the GraspXL viewer's recipe), up to the rest-wrist shift between real and fake MANO."""
+    smplx = pytest.importorskip("smplx")
+    import torch
+    from hoflow.hands.mano import MANO
+
+    mdir = write_fake_mano_dir(tmp_path / "mano", seed=0, chumpy=False)
+    raw = F.write_graspxl(tmp_path / "gx", ids=F.GRASPXL_IDS[:1], per_object=2)
+    seq = next(LOADERS["graspxl"](tmp_path / "gx", "all"))
+    ours = seq.hand_vertices(MANO.from_dir(mdir, side="right", flat_hand_mean=True)).double()
+    with pytest.raises(InputError, match="flat_hand_mean"):
+        seq.hand_vertices(MANO.from_dir(mdir, side="right", flat_hand_mean=False))
+    d = raw[f"{F.GRASPXL_IDS[0]}/mano_1"]["data"]["right_hand"]
+    ref_model = smplx.MANO(str(mdir), is_rhand=True, use_pca=False, flat_hand_mean=False)
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)
+    ref = ref_model(global_orient=t(d["rot"]), hand_pose=t(d["pose"]), transl=t(d["trans"]),
+                    betas=torch.zeros(len(d["rot"]), 10)).vertices.double()
+    fake_j0 = fake_mano_arrays("right", 0)["J_regressor"].toarray()[0] @ fake_mano_arrays("right", 0)["v_template"]
+    shift = torch.as_tensor(np.array([0.09566994, 0.00638343, 0.0061863]) - fake_j0)
+    assert (ours - ref - shift).abs().max() < 2e-5
+
+
+def test_grab_wrist_matches_smplx_with_the_personal_template(tmp_path, mano_dir):
+    """GRAB's own recipe (smplx MANO, personal v_template, PCA-24, flat_hand_mean=True) and our
+    zero-beta Sequence put the wrist joint at the same place."""
+    smplx = pytest.importorskip("smplx")
+    import torch
+    from hoflow.hands.mano import MANO
+
+    clean = write_fake_mano_dir(tmp_path / "clean", seed=0, chumpy=False)
+    raw = F.write_grab(tmp_path, files=F.GRAB_FILES[:1])
+    seq = next(LOADERS["grab"](raw["root"], "test", fps=None, trim=False, mano_dir=str(mano_dir)))
+    r = raw["apple_lift"]
+    for side in ("right", "left"):
+        hand = MANO.from_dir(mano_dir, side=side, flat_hand_mean=True)
+        ours = seq.hand_output(hand, side).joints[:, 0].double()
+        vt = fake_mano_arrays(side, 0)["v_template"] + F.GRAB_VTEMP_OFFSET[side]
+        ref_model = smplx.MANO(str(clean), is_rhand=side == "right", use_pca=True, num_pca_comps=24,
+                               flat_hand_mean=True, v_template=torch.as_tensor(vt, dtype=torch.float32))
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)
+        out = ref_model(global_orient=t(r[side]["global_orient"]), hand_pose=t(r[side]["hand_pose"]),
+                        transl=t(r[side]["transl"]), betas=torch.zeros(len(r[side]["transl"]), 10))
+        assert (ours - out.joints[:, 0].double()).abs().max() < 2e-5

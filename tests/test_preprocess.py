@@ -128,6 +128,7 @@ def test_mirror_maps_geometry_across_x_plane_and_is_an_involution():
     seq = make_seq(n=4)
     m = P.mirror_sequence(seq)
     assert set(m.hands) == {"right", "left"} and m.metadata["mirrored"]
+    assert m.object.name == "mug_mirrored" and P.mirror_sequence(m).object.name == "mug"
     S = np.array([-1.0, 1, 1])
     # object world points mirror exactly
     np.testing.assert_allclose(m.object_world_points(), seq.object_world_points() * S, atol=1e-5)

@@ -208,12 +208,16 @@ def recenter_object(seq: Sequence) -> Sequence:
 
 # --------------------------------------------------------------------------- mirroring
 
+MIRROR_SUFFIX = "_mirrored"
+
+
 def mirror_sequence(seq: Sequence) -> Sequence:
     """Mirror the whole scene across the x = 0 plane: left and right hands swap.
 
     Uses :mod:`hoflow.hands.mirror` for the hand and object-pose maths (x -> -x translations,
     axis-angle (x,y,z) -> (x,-y,-z), rotation matrices with row 0 and column 0 negated). The
-    canonical object mesh is mirrored (x -> -x, faces re-wound) so ``world = M (R v + t)``.
+    canonical object mesh is mirrored (x -> -x, faces re-wound) so ``world = M (R v + t)``;
+    its name gets (or loses) the suffix ``_mirrored``.
     """
     from hoflow.hands import mirror as M
 
@@ -227,7 +231,10 @@ def mirror_sequence(seq: Sequence) -> Sequence:
                                else h.rest_wrist * np.array([-1, 1, 1], np.float32))
     S = np.diag([-1.0, 1.0, 1.0])
     v = seq.object.vertices @ S.astype(np.float32)
-    obj = ObjectInfo(seq.object.name, v, seq.object.faces[:, ::-1].copy(),
+    # a mirrored mesh is a different shape: give it its own name (stores key objects by name)
+    name = seq.object.name
+    name = name[:-len(MIRROR_SUFFIX)] if name.endswith(MIRROR_SUFFIX) else name + MIRROR_SUFFIX
+    obj = ObjectInfo(name, v, seq.object.faces[:, ::-1].copy(),
                      seq.object.points @ S.astype(np.float32))
     pose = np.asarray(M.mirror_object_pose(seq.object_pose), np.float32)
     meta = dict(seq.metadata)

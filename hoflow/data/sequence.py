@@ -289,6 +289,10 @@ class Sequence:
         if not h.flat_hand_mean:
             raise InputError(self.metadata.get("source", "sequence"), f"{side}.flat_hand_mean",
                              "True (add hands_mean to hand_pose first)", got=False)
+        if getattr(hand_model, "flat_hand_mean", True) is False or getattr(hand_model, "use_pca", False):
+            raise InputError(type(hand_model).__name__, "flat_hand_mean/use_pca", "a hand model "
+                             "taking absolute full axis-angle poses (MANO: flat_hand_mean=True, "
+                             "use_pca=False), as stored in a Sequence", got="a mean-relative or PCA model")
         dev = torch.device(device) if device is not None else hand_model.rest_joints.device
         transl = torch.as_tensor(h.transl, device=dev)
         betas = torch.as_tensor(h.betas, device=dev)[None]
