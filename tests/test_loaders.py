@@ -64,6 +64,11 @@ def test_graspxl_fixture_converts_exactly(tmp_path):
         np.testing.assert_allclose(s.object.vertices, raw[k]["vertices"], atol=1e-6)
     assert len(list(LOADERS["graspxl"](tmp_path, "train", num_test=1))) == 2
     assert len(list(LOADERS["graspxl"](tmp_path, "all", max_files=1))) == 1
+    sub = next(LOADERS["graspxl"](tmp_path, "all", fps=20, pad_to=40))  # LatentHOI: [::5]
+    assert sub.fps == 20.0 and sub.num_frames == 40 and sub.metadata["num_valid_frames"] == 31
+    d = raw[kept[0]]["data"]["right_hand"]
+    np.testing.assert_array_equal(sub.hands["right"].transl[:31], d["trans"][::5])
+    np.testing.assert_array_equal(sub.hands["right"].transl[31:], np.repeat(d["trans"][150:151], 9, 0))
     with pytest.raises(InputError, match="mano_dataset_1/<scale>/<object_id>/mano_1.npy"):
         list(LOADERS["graspxl"](tmp_path / "object_dataset", "all"))
 

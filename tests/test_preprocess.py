@@ -143,3 +143,21 @@ def test_mirror_maps_geometry_across_x_plane_and_is_an_involution():
     rights = P.split_hands_as_right(seq)
     assert [list(r.hands) for r in rights] == [["right"], ["right"]]
     assert [r.metadata["is_right"] for r in rights] == [True, False]
+
+
+def test_label_contact_thresholds_the_nearest_hand_vertex():
+    from tests.test_sequence import _WristOnlyHand
+
+    seq = make_seq(n=4, hands=("right",))
+    h = seq.hands["right"]
+    hand = _WristOnlyHand([0.0, 0.0, 0.0])
+    wrist = h.rest_wrist + h.transl                      # where the single vertex lands
+    pts = seq.object_world_points()
+    # nearest object point to the wrist per frame, brute force
+    dmin = np.linalg.norm(pts - wrist[:, None], axis=-1).min(1)
+    thr = float(np.sort(dmin)[1]) + 1e-6                 # two frames inside
+    out = P.label_contact(seq, {"right": hand}, threshold=thr)
+    np.testing.assert_array_equal(out.hands["right"].contact, dmin < thr)
+    assert out.hands["right"].contact.sum() == 2
+    with pytest.raises(InputError, match="hand model"):
+        P.label_contact(make_seq(n=4), {"right": hand})

@@ -218,7 +218,8 @@ def load_object(path: Path, name: str, num_points: int = 1024) -> ObjectInfo:
 
 def load_graspxl(root: str | Path, split: str = "all", max_files: int | None = None,
                  num_test: int = S.GRASPXL_NUM_TEST_FILES, prompt: str = DEFAULT_PROMPT,
-                 num_points: int = 1024, progress: bool = False) -> Iterator[Sequence]:
+                 num_points: int = 1024, fps: float | None = None, pad_to: int | None = None,
+                 progress: bool = False) -> Iterator[Sequence]:
     """Yield GraspXL Sequences of ``split`` ('train' | 'test' | 'all').
 
     Args:
@@ -227,7 +228,12 @@ def load_graspxl(root: str | Path, split: str = "all", max_files: int | None = N
         num_test: the first ``num_test`` files (sorted) form the test split (LatentHOI 5,000).
         prompt: the text stored with every sequence (GraspXL has none; HO-Flow's is unstated).
         num_points: object surface samples per mesh (seeded, cached per object).
+        fps: resample to this rate, phase 0 only (None: keep 100 Hz as HO-Flow; LatentHOI
+            takes every 5th frame, i.e. ``fps=20``).
+        pad_to: pad (repeat last frame) / truncate to this many frames (HO-Flow: 160).
     """
+    from hoflow.data import preprocess as P
+
     S.check_split(split, "graspxl")
     files = find_motion_files(root)
     chosen = [(i, f) for i, f in enumerate(files)
@@ -245,8 +251,11 @@ def load_graspxl(root: str | Path, split: str = "all", max_files: int | None = N
             cache.clear()  # files are grouped by object: keep one mesh in memory
             cache[mp] = load_object(mp, f.parent.name, num_points)
         seq = read_graspxl_file(f, cache[mp], prompt, S.graspxl_split(i, num_test))
-        if seq is not None:
-            yield seq
+        if seq is None:
+            continue
+        if fps:
+            seq = P.resample(seq, fps, all_phases=False)[0]
+        yield P.pad_or_truncate(seq, pad_to)[0] if pad_to else seq
 
 
 def iter_sequences(root, split: str = "all", **opts) -> Iterator[Sequence]:

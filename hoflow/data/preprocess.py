@@ -58,6 +58,30 @@ def trim_to_contact(seq: Sequence, mask: np.ndarray | None = None) -> Sequence |
     return out
 
 
+CONTACT_THRESHOLD = 0.0045  # m; LatentHOI's has_contact: min hand-vertex-object distance
+
+
+def label_contact(seq: Sequence, hand_models: dict, threshold: float = CONTACT_THRESHOLD,
+                  points: np.ndarray | None = None, device=None) -> Sequence:
+    """Set ``HandParams.contact`` from geometry: a hand is in contact in a frame when its
+    nearest vertex is closer than ``threshold`` (m) to an object point (default
+    ``object.points``; the mesh vertices are denser). ``hand_models``: side -> HandModel.
+    """
+    import torch
+
+    obj = torch.as_tensor(seq.object_world_points(points), device=device)
+    hands = dict(seq.hands)
+    for side, h in seq.hands.items():
+        if side not in hand_models:
+            raise InputError(_src(seq), "hand_models", f"a hand model for the '{side}' hand",
+                             got=sorted(hand_models))
+        with torch.no_grad():
+            verts = seq.hand_vertices(hand_models[side], side, device=device).to(obj.dtype)
+            dmin = torch.stack([torch.cdist(verts[i], obj[i]).min() for i in range(len(verts))])
+        hands[side] = replace(h, contact=(dmin < threshold).cpu().numpy())
+    return replace(seq, hands=hands, metadata=dict(seq.metadata))
+
+
 # --------------------------------------------------------------------------- resampling
 
 def _slerp_aa(aa: np.ndarray, t_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
