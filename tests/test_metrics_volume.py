@@ -136,3 +136,17 @@ def test_shell_volume_world_grid_and_units():
     v = latenthoi_shell_volume(OBJ.vertices, OBJ.faces, shallow.vertices, shallow.faces)
     assert v == pytest.approx(81 * 0.005 ** 3)      # m^3, 81 voxels
     assert _iv(shallow, protocol="latenthoi").volume_cm3[0] == pytest.approx(v * 1e6)
+
+
+def test_shell_volume_face_crop_equals_full_voxelisation():
+    # independent reference: trimesh voxelises the whole object, the open hand tests it
+    obj = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    obj.apply_translation([0.0013, 0.0021, -0.0007])
+    centres = obj.voxelized(0.005).points
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        hand = trimesh.creation.box(extents=(0.03, 0.04, 0.05))
+        hand.apply_translation(rng.normal(size=3) * 0.03)
+        ref = hand.contains(centres).sum() * 0.005 ** 3
+        assert latenthoi_shell_volume(obj.vertices, obj.faces, hand.vertices,
+                                      hand.faces) == pytest.approx(ref, abs=1e-15)

@@ -68,7 +68,7 @@ def reference_frames(sequences: list[np.ndarray], step: int = 10) -> np.ndarray:
 
 def diversity_by_prompt(groups: dict[str, list[np.ndarray]], step: int = 10) -> dict:
     """SD per prompt and averaged over prompts (prompts with < 2 samples skipped), plus OD
-    (the same over all sequences of all prompts). Each group: list of (T,V,3) vertex sequences
+    (the same over all sequences of all prompts sharing the most common vertex count). Each group: list of (T,V,3) vertex sequences
     (both hands stacked along V). Returns {'SD_rms', 'SD_squared', 'SD_squared_per_vertex',
     'OD_rms', 'per_prompt': {prompt: {...}}, 'num_prompts'}."""
     per = {}
@@ -81,6 +81,12 @@ def diversity_by_prompt(groups: dict[str, list[np.ndarray]], step: int = 10) -> 
     out = {k: (float(np.mean([p[k] for p in per.values()])) if per else float("nan"))
            for k in ("SD_rms", "SD_squared", "SD_squared_per_vertex")}
     every = [s for seqs in groups.values() for s in seqs]
+    if every:  # OD needs one vertex layout: keep the most common one (e.g. two-hand clips)
+        counts: dict[int, int] = {}
+        for s in every:
+            counts[np.shape(s)[1]] = counts.get(np.shape(s)[1], 0) + 1
+        v_main = max(counts, key=counts.get)
+        every = [s for s in every if np.shape(s)[1] == v_main]
     out["OD_rms"] = sd_rms(reference_frames(every, step)) if len(every) >= 2 else float("nan")
     out["per_prompt"] = per
     out["num_prompts"] = len(per)

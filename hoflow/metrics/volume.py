@@ -128,14 +128,22 @@ def latenthoi_shell_volume(object_vertices, object_faces, hand_vertices, hand_fa
     as the reference uses them. Voxel centres fall on integer multiples of ``pitch`` in
     that frame, so the value depends on where the world grid falls (as in the reference).
     """
-    obj = trimesh.Trimesh(np.asarray(object_vertices, dtype=np.float64),
-                          np.asarray(object_faces), process=False)
-    centres = obj.voxelized(pitch).points  # surface-shell voxels only (trimesh >= 3)
-    if len(centres) == 0:
-        return 0.0
     hand = trimesh.Trimesh(np.asarray(hand_vertices, dtype=np.float64),
                            np.asarray(hand_faces), process=False)
     lo, hi = hand.bounds
+    # Speed, not semantics: trimesh's subdivide voxeliser rounds points of each face to the
+    # world grid independently, so faces farther than a pitch from the hand's box cannot add
+    # a voxel centre inside it; voxelising only the nearby faces gives the same centres.
+    ov = np.asarray(object_vertices, dtype=np.float64)
+    of = np.asarray(object_faces)
+    tri = ov[of]
+    near = ((tri.max(axis=1) >= lo - pitch) & (tri.min(axis=1) <= hi + pitch)).all(axis=1)
+    if not near.any():
+        return 0.0
+    obj = trimesh.Trimesh(ov, of[near], process=False)
+    centres = obj.voxelized(pitch).points  # surface-shell voxels only (trimesh >= 3)
+    if len(centres) == 0:
+        return 0.0
     cand = centres[((centres >= lo) & (centres <= hi)).all(axis=1)]
     if len(cand) == 0:
         return 0.0

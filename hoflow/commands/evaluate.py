@@ -1,0 +1,97 @@
+"""``hoflow evaluate``: interaction / diversity metrics of motion files (.npz).
+
+``hoflow evaluate vae --checkpoint ...`` is reserved for the VAE reconstruction evaluation in
+:mod:`hoflow.training.evaluate_vae` (its ``configure(parser)``, if defined, adds its options to
+this parser; its ``run(args)`` runs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+EXAMPLES = """protocols (--protocol):
+  exact      (default) geometrically correct: all frames; IV = exact volume of the sealed hand
+             intersected with the object (manifold3d; filled 1 mm voxels if a mesh is not a
+             closed manifold); CR = share of hand vertices with signed distance <= 4.5 mm
+             (--contact-threshold), averaged over all frames; IV/ID averaged over frames with
+             a penetrating vertex; Phy = share of frames with CR_r > 1 % or CR_l > 1 % (paper
+             appendix), Phy_moving = the same over frames where the object moves (> 6.25 cm/s).
+  latenthoi  reproduces the LatentHOI evaluation code so numbers sit next to published ones:
+             50 evenly spaced frames; object decimated to 1000 faces; CR = share of vertices
+             with unsigned distance < 5 mm, 0 on frames with no penetrating vertex; IV = 5 mm
+             surface-shell voxels of the object inside the open hand (the reference's trimesh
+             >= 3 behaviour: saturates for deep penetration, 0 for a part fully inside), m^3
+             converted to cm^3; IV/ID/CR averaged over penetrating frames; Phy = share of moving
+             frames (> 1 cm between evaluated frames) with CR_l + CR_r > 2 %; sequences whose
+             object never moves are dropped from every mean.
+  Both report SD_rms (reference: RMS per-vertex distance between samples of one prompt, m)
+  and SD_squared (the paper's squared form, m^2). Full table: hoflow/metrics/protocols.py.
+
+examples:
+  hoflow evaluate samples/ --out metrics.json
+  hoflow evaluate a.npz b.npz --protocol latenthoi --out metrics_latenthoi.json --force
+  hoflow evaluate samples/ --hand mano --mano-dir ~/mano/models
+"""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("paths", nargs="+", metavar="PATH",
+                        help="motion files (.npz) or folders of them (searched recursively); "
+                             "'vae' selects the VAE evaluation mode")
+    parser.add_argument("--protocol", choices=("exact", "latenthoi"), default="exact",
+                        help="metric protocol (see below; default: exact)")
+    parser.add_argument("--hand", choices=("builtin", "mano"), default="builtin",
+                        help="hand model that turns the MANO parameters into meshes")
+    parser.add_argument("--mano-dir", default=None,
+                        help="folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (for --hand mano)")
+    parser.add_argument("--contact-threshold", type=float, default=None, metavar="M",
+                        help="contact distance in metres (default: the protocol's, 0.0045 for "
+                             "exact, 0.005 for latenthoi)")
+    parser.add_argument("--out", default=None, help="write the JSON report here")
+    parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    vae = _vae_module()
+    if vae is not None and hasattr(vae, "configure"):
+        parser.conflict_handler = "resolve"  # it may re-declare --out/--force with the same meaning
+        vae.configure(parser)
+
+
+def _vae_module():
+    try:
+        return importlib.import_module("hoflow.training.evaluate_vae")
+    except ModuleNotFoundError as e:
+        if e.name and "hoflow.training.evaluate_vae".startswith(e.name):
+            return None
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.paths and args.paths[0] == "vae":
+        vae = _vae_module()
+        if vae is None:
+            print("hoflow evaluate vae: not built yet")
+            return 2
+        return int(vae.run(args) or 0)
+
+    from hoflow.errors import InputError
+    from hoflow.hands import load_hand
+    from hoflow.metrics.evaluate import evaluate_files, find_motion_files, format_table, to_json
+    from hoflow.utils.io import atomic_write_text, check_writable
+
+    if args.contact_threshold is not None and not args.contact_threshold > 0:
+        raise InputError("--contact-threshold", None, "a positive distance in metres",
+                         got=args.contact_threshold)
+    if args.out:
+        check_writable(args.out, args.force)  # fail before the work, not after
+    files = find_motion_files(args.paths)
+    def hands(side: str):  # loaded on first use: right-only data never needs MANO_LEFT
+        return load_hand(args.hand, side=side, mano_dir=args.mano_dir)
+    report = evaluate_files(files, hands, args.protocol, args.contact_threshold,
+                            show_progress=not args.no_progress)
+    report["hand_model"] = args.hand
+    print(format_table(report))
+    if args.out:
+        atomic_write_text(args.out, to_json(report), force=args.force)
+        print(f"wrote {args.out}")
+    return 0
