@@ -225,6 +225,8 @@ def test_dexycb_fixture_converts_exactly(tmp_path, mano_dir):
     np.testing.assert_allclose(h.global_orient, m[:, :3], atol=1e-6)
     np.testing.assert_allclose(h.transl, m[:, 48:], atol=1e-6)
     np.testing.assert_allclose(h.betas, r["betas"], atol=1e-6)
+    shaped = mano["v_template"] + mano["shapedirs"] @ h.betas.astype(np.float64)
+    np.testing.assert_allclose(h.rest_wrist, mano["J_regressor"].toarray()[0] @ shaped, atol=1e-6)
     assert s.metadata["up_axis"] is None and s.metadata["valid_frames"][0] == 3
 
     # the left-hand training sequence is mirrored into a right hand (HO-Flow), or kept
@@ -242,6 +244,26 @@ def test_dexycb_fixture_converts_exactly(tmp_path, mano_dir):
     np.testing.assert_allclose(kept.hands["left"].hand_pose, ref_left, atol=1e-5)
     padded, = LOADERS["dexycb"](raw["root"], "test", mano_dir=str(mano_dir), pad_to=96)
     assert padded.num_frames == 96 and np.array_equal(padded.object_pose[-1], s.object_pose[-1])
+
+
+def test_dexycb_table_frame_moves_object_and_hand_rigidly(tmp_path, mano_dir):
+    from hoflow.hands.mano import MANO
+
+    raw = F.write_dexycb(tmp_path)
+    cam, = LOADERS["dexycb"](raw["root"], "test", mano_dir=str(mano_dir))
+    tab, = LOADERS["dexycb"](raw["root"], "test", mano_dir=str(mano_dir), world="table")
+    T = np.eye(4)
+    T[:3] = raw["apriltag"]
+    inv = np.linalg.inv(T)  # tag-from-world (world = master camera)
+    to_tag = lambda p: p @ inv[:3, :3].T + inv[:3, 3]
+    np.testing.assert_allclose(tab.object_world_points(), to_tag(cam.object_world_points()), atol=1e-5)
+    hand = MANO.from_dir(mano_dir, side="right", flat_hand_mean=True)
+    vc = cam.hand_vertices(hand).double().numpy()  # shaped hand (calibrated betas)
+    vt = tab.hand_vertices(hand).double().numpy()
+    np.testing.assert_allclose(vt, to_tag(vc), atol=3e-5)
+    assert tab.metadata["up_axis"] == "z" and cam.metadata["up_axis"] is None
+    with pytest.raises(InputError, match="'camera' or 'table'"):
+        list(LOADERS["dexycb"](raw["root"], "test", mano_dir=str(mano_dir), world="floor"))
 
 
 # --------------------------------------------------------------------------- splits

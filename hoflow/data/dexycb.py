@@ -13,13 +13,14 @@ Conversion to a :class:`Sequence` (§4.2-4.7):
 * ``pose_m`` (F,1,51): ``[0:3]`` global axis-angle, ``[3:48]`` 45 manopth PCA coefficients with
   ``flat_hand_mean=False``, ``[48:51]`` translation (m). Absolute finger pose =
   ``hands_mean + coeffs @ hands_components`` of the MANO model of that side (needs
-  ``HOFLOW_MANO_DIR``). Betas from the subject's calibration; ``rest_wrist`` None (the shaped
-  hand's own J0, which is what manopth rotates about). Frames whose ``pose_m`` row is all zero
-  (hand not annotated) are dropped, as LatentHOI does.
+  ``HOFLOW_MANO_DIR``). Betas from the subject's calibration; ``rest_wrist`` = the shaped
+  hand's J0 (what manopth rotates about). Frames whose ``pose_m`` row is all zero (hand not
+  annotated) are dropped, as LatentHOI does.
 * ``pose_y`` (F,K,7): quaternion **(x,y,z,w)** then translation; the grasped object is
   ``ycb_ids[ycb_grasp_ind]``; world-from-object = ``[R(q) | t]``.
-* Frame: the master camera (``metadata['up_axis'] = None``: not gravity-aligned). fps 30
-  (nominal). Left-hand sequences are mirrored into right hands when ``mirror_left`` (HO-Flow).
+* Frame: the master camera (``metadata['up_axis'] = None``: not gravity-aligned), or with
+  ``world='table'`` the extrinsics' AprilTag frame (tag flat on the table, z up: an inference
+  shared by third-party DexYCB code, not documented by the authors). fps 30 (nominal). Left-hand sequences are mirrored into right hands when ``mirror_left`` (HO-Flow).
 * Prompt "pick up <name words>" (e.g. "pick up mug"); split by object: 002_master_chef_can,
   011_banana, 025_mug, 061_foam_brick are 'test'; at most 4 test sequences per prompt.
 
@@ -99,11 +100,13 @@ def grasped_object(meta: dict, path: Path) -> tuple[int, str]:
 
 # --------------------------------------------------------------------------- conversion
 
-def read_dexycb_sequence(seq_dir: Path, root: Path, obj: ObjectInfo, pca: dict,
-                         split: str = "all") -> Sequence | None:
+def read_dexycb_sequence(seq_dir: Path, root: Path, obj: ObjectInfo, mano: dict,
+                         split: str = "all", world: str = "camera") -> Sequence | None:
     """One sequence folder -> Sequence (None if no frame has a hand annotation).
 
-    ``pca`` maps side -> (hands_components (45,45), hands_mean (45,)).
+    ``mano`` maps side -> MANO arrays (:func:`hoflow.data.preprocess.load_mano_arrays`).
+    ``world``: 'camera' keeps the master-camera frame; 'table' re-expresses everything in the
+    AprilTag frame of the extrinsics file (tag on the table, z = up, so ``up_axis = 'z'``).
     """
     meta_path = seq_dir / "meta.yml"
     meta = read_yaml(meta_path)
@@ -129,20 +132,39 @@ def read_dexycb_sequence(seq_dir: Path, root: Path, obj: ObjectInfo, pca: dict,
     if not valid.any():
         return None
     m, y = m[valid], pose_y[valid, k]
-    comps, mean = pca[side]
+    comps, mean = mano[side]["hands_components"], mano[side]["hands_mean"]
     T = np.tile(np.eye(4), (len(m), 1, 1))
     T[:, :3, :3] = Rotation.from_quat(y[:, :4]).as_matrix()  # scipy: scalar-last (x,y,z,w)
     T[:, :3, 3] = y[:, 4:]
     h = HandParams(m[:, :3], P.expand_pca(m[:, 3:48], comps, mean), m[:, 48:51], betas,
-                   flat_hand_mean=True, pca_expanded=True, hand_model="mano")
+                   flat_hand_mean=True, pca_expanded=True, hand_model="mano",
+                   rest_wrist=P.mano_rest_wrist(mano[side], betas))
     md = {"dataset": "dexycb", "source": str(seq_dir), "split": split, "ycb_class": name,
           "subject": seq_dir.parent.name, "sequence": seq_dir.name, "side": side,
           "mano_calib": calib, "num_raw_frames": int(len(pose_m)),
           "valid_frames": np.flatnonzero(valid).tolist(), "up_axis": None,
           "frame": "master camera (extrinsics world)", "fps_note": "30 nominal, ~25 effective",
           "provenance": "hand_pose = hands_mean + pca45 @ hands_components; object quat xyzw"}
-    return Sequence(fps=S.DEXYCB_FPS, text=S.dexycb_prompt(name), object=obj, object_pose=T,
-                    hands={side: h}, metadata=md)
+    seq = Sequence(fps=S.DEXYCB_FPS, text=S.dexycb_prompt(name), object=obj, object_pose=T,
+                   hands={side: h}, metadata=md)
+    if world == "table":
+        seq = P.transform_sequence(seq, np.linalg.inv(tag_pose(root, meta, meta_path)))
+        seq.metadata.update(up_axis="z", frame="AprilTag (table) frame, z up")
+    elif world != "camera":
+        raise InputError("dexycb", "world", "'camera' or 'table'", got=repr(world))
+    return seq
+
+
+def tag_pose(root: Path, meta: dict, meta_path: Path) -> np.ndarray:
+    """(4,4) world-from-tag of the sequence's extrinsics (its ``apriltag`` 12 floats)."""
+    ext = root / "calibration" / f"extrinsics_{_key(meta, 'extrinsics', meta_path)}" / "extrinsics.yml"
+    e = _key(read_yaml(ext), "extrinsics", ext)
+    tag = np.asarray(_key(e, "apriltag", ext), np.float64)
+    if tag.size != 12:
+        raise InputError(ext, "extrinsics.apriltag", "12 floats (row-major 3x4)", got=tag.size)
+    T = np.eye(4)
+    T[:3] = tag.reshape(3, 4)
+    return T
 
 
 def _load_object(root: Path, name: str, num_points: int) -> ObjectInfo:
@@ -157,7 +179,7 @@ def _load_object(root: Path, name: str, num_points: int) -> ObjectInfo:
 
 def load_dexycb(root: str | Path, split: str = "train", mirror_left: bool = True,
                 pad_to: int | None = None, max_per_prompt: int | None = None,
-                mano_dir: str | None = None, num_points: int = 1024,
+                mano_dir: str | None = None, num_points: int = 1024, world: str = "camera",
                 progress: bool = False) -> Iterator[Sequence]:
     """Yield DexYCB Sequences of ``split`` ('train' | 'test' | 'all').
 
@@ -165,11 +187,13 @@ def load_dexycb(root: str | Path, split: str = "train", mirror_left: bool = True
         mirror_left: mirror left-hand sequences into right hands (HO-Flow / LatentHOI).
         pad_to: pad (repeat last) / truncate to this many frames (protocol: 96; None: as is).
         max_per_prompt: cap per prompt (default 4 for 'test', none otherwise).
-        mano_dir: MANO folder (default ``$HOFLOW_MANO_DIR``): required, for the PCA basis.
+        mano_dir: MANO folder (default ``$HOFLOW_MANO_DIR``): required, for the PCA basis
+            and the shaped wrist J0 (``rest_wrist``).
+        world: 'camera' (master camera, as released) or 'table' (AprilTag frame, z up).
     """
     S.check_split(split, "dexycb")
     root, seq_dirs = find_sequences(root)
-    pca = {s: P.mano_pca_basis(s, mano_dir, needed_by=f"DexYCB ({root})") for s in ("right", "left")}
+    mano = {s: P.load_mano_arrays(s, mano_dir, needed_by=f"DexYCB ({root})") for s in ("right", "left")}
     items = []
     for sd in seq_dirs:
         _, name = grasped_object(read_yaml(sd / "meta.yml"), sd / "meta.yml")
@@ -185,7 +209,7 @@ def load_dexycb(root: str | Path, split: str = "train", mirror_left: bool = True
     for sd, name in items:
         if name not in objects:
             objects[name] = _load_object(root, name, num_points)
-        seq = read_dexycb_sequence(sd, root, objects[name], pca, S.dexycb_split(name))
+        seq = read_dexycb_sequence(sd, root, objects[name], mano, S.dexycb_split(name), world)
         if seq is None:
             continue
         if mirror_left and "left" in seq.hands:

@@ -285,9 +285,9 @@ def split_hands_as_right(seq: Sequence) -> list[Sequence]:
 
 # --------------------------------------------------------------------------- MANO PCA
 
-def mano_pca_basis(side: str, mano_dir: str | os.PathLike | None = None,
-                   needed_by: str = "this dataset") -> tuple[np.ndarray, np.ndarray]:
-    """(hands_components (45,45) rows = components, hands_mean (45,)) from the MANO pickle.
+def load_mano_arrays(side: str, mano_dir: str | os.PathLike | None = None,
+                     needed_by: str = "this dataset") -> dict:
+    """The MANO model arrays of ``side`` (hoflow.hands.mano_pickle.load_mano_data).
 
     Raises an InputError naming what is needed when no MANO folder is configured.
     """
@@ -299,8 +299,21 @@ def mano_pca_basis(side: str, mano_dir: str | os.PathLike | None = None,
                          got="not set")
     from hoflow.hands.mano_pickle import load_mano_data
 
-    data = load_mano_data(Path(mano_dir).expanduser() / f"MANO_{side.upper()}.pkl")
+    return load_mano_data(Path(mano_dir).expanduser() / f"MANO_{side.upper()}.pkl")
+
+
+def mano_pca_basis(side: str, mano_dir: str | os.PathLike | None = None,
+                   needed_by: str = "this dataset") -> tuple[np.ndarray, np.ndarray]:
+    """(hands_components (45,45) rows = components, hands_mean (45,)) from the MANO pickle."""
+    data = load_mano_arrays(side, mano_dir, needed_by)
     return np.asarray(data["hands_components"]), np.asarray(data["hands_mean"])
+
+
+def mano_rest_wrist(data: dict, betas: np.ndarray) -> np.ndarray:
+    """(3,) rest wrist J0 of the MANO hand shaped by ``betas`` (10,):
+    ``J_regressor[0] @ (v_template + shapedirs @ betas)``."""
+    v = np.asarray(data["v_template"]) + np.asarray(data["shapedirs"]) @ np.asarray(betas, np.float64)
+    return (np.asarray(data["J_regressor"])[0] @ v).astype(np.float32)
 
 
 def expand_pca(coeffs: np.ndarray, components: np.ndarray, mean: np.ndarray | None) -> np.ndarray:
