@@ -128,6 +128,11 @@ def test_roundtrip_padding_tables_and_bps(tmp_path, monkeypatch):
             if h.contact is not None:
                 np.testing.assert_array_equal(rh.contact, h.contact[:m])
             assert (rh.rest_wrist is None) == (h.rest_wrist is None)
+    if Path("/proc/self/fd").is_dir():  # one memory map (file descriptor) per shard / part
+        before = len(list(Path("/proc/self/fd").iterdir()))
+        fresh = Store(tmp_path / "s")
+        fresh.split("train"), fresh.objects
+        assert len(list(Path("/proc/self/fd").iterdir())) - before <= 3 + 2
     text = describe_store(tmp_path / "s")
     assert "split train: 7 sequences" in text and "1/11.0/16, 1 truncated"  # (7+16+16+1+12+9+16)/7 in text
     # batched gather across shards keeps the requested order
@@ -196,20 +201,18 @@ def test_prepare_interrupted_then_resume_equals_uninterrupted(tmp_path, monkeypa
         _prepare(root, tmp_path / "part")
     info = json.loads((tmp_path / "part" / "store.json").read_text())
     assert [s["count"] for s in info["shards"]] == [2] and info["status"] == "writing"
+    assert [p.name for p in (tmp_path / "part" / "splits" / "train").iterdir()] == ["shard-00000"]
     monkeypatch.setattr(prep, "_load_motion", real_load)
 
     # crash 2: a failure while a shard's files are being written leaves nothing visible
-    real_save, saves = sw._save_npy, []
+    real_json = sw._write_json
 
-    def failing_save(path, array):
-        saves.append(path)
-        if len(saves) == 5:
-            raise OSError("disk full (simulated)")
-        return real_save(path, array)
-    monkeypatch.setattr(sw, "_save_npy", failing_save)
+    def failing_json(path, obj):
+        raise OSError("disk full (simulated)")
+    monkeypatch.setattr(sw, "_write_json", failing_json)
     with pytest.raises(OSError):
         _prepare(root, tmp_path / "part", "--resume")
-    monkeypatch.setattr(sw, "_save_npy", real_save)
+    monkeypatch.setattr(sw, "_write_json", real_json)
     split_dir = tmp_path / "part" / "splits" / "train"
     assert sorted(p.name for p in split_dir.iterdir()) == ["shard-00000"]
     # a hard kill can leave a temp folder or an unregistered renamed shard: readers ignore them

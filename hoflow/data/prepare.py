@@ -53,7 +53,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=None,
                    help="fixed length F (pad by repeating the last frame / truncate); "
                    "default: the dataset protocol's (160; DexYCB 96)")
-    p.add_argument("--shard-size", type=int, default=4096, help="sequences per shard (4096)")
+    p.add_argument("--shard-size", type=int, default=16384,
+                   help="sequences per shard (16384: ~300 shards, i.e. ~600 open files, for 5M)")
     p.add_argument("--splits", default="train,test", help="comma-separated splits (train,test)")
     p.add_argument("--workers", type=int, default=0,
                    help="parallel conversion processes for listable sources (0: none)")
@@ -262,17 +263,21 @@ def run(args: argparse.Namespace) -> int:
                          hands=tuple(h for h in args.hands.split(",") if h))
     if writer.bps_fn is None and not args.no_bps:
         print("warning: hoflow.geometry.bps unavailable; the store has no BPS codes", file=sys.stderr)
-    for split in splits:
-        start = writer.resume_position(split)
-        writer.ensure_split(split)
-        records, total = iter_records(args, split, start)
-        with contextlib.closing(records), tqdm(total=total, desc=f"prepare {split}", unit="item",
-                                               dynamic_ncols=True) as bar:
-            for rec in records:
-                if rec is not None:
-                    writer.add(split, rec)
-                bar.update(1)
-        writer.flush(split)
+    try:
+        for split in splits:
+            start = writer.resume_position(split)
+            writer.ensure_split(split)
+            records, total = iter_records(args, split, start)
+            with contextlib.closing(records), tqdm(total=total, desc=f"prepare {split}",
+                                                   unit="item", dynamic_ncols=True) as bar:
+                for rec in records:
+                    if rec is not None:
+                        writer.add(split, rec)
+                    bar.update(1)
+            writer.flush(split)
+    except BaseException:
+        writer.abort()  # the committed shards stay; --resume continues after them
+        raise
     writer.close()
     print(f"wrote {out}: {_summary(writer.info)}")
     return 0

@@ -9,16 +9,20 @@ Layout::
 
     STORE/
       store.json                        the only source of truth (rewritten atomically)
-      splits/<split>/shard-00000/       one folder per shard (``shard_size`` sequences, last one
-        <field>.npy                     shorter); each field one array (count, *tail)
+      splits/<split>/shard-00000/       one folder per shard (``shard_size`` sequences, the
+        records.npy                     split's last one shorter): ONE structured array
+                                        (count,) holding every per-sequence field below, so a
+                                        shard costs one memory map / file descriptor however
+                                        many fields there are (5M sequences = ~300 shards)
         prompts.json                    prompt-table rows first seen in this shard
         meta.json                       per-sequence metadata dicts (read only on demand)
         objects/                        object-table rows first seen in this shard:
-          index.json                    [{"name", "hash"}] per object
-          points.npy (K,1024,3) f32     canonical surface points (metres, object frame)
-          bps.npy    (K,4096)   f32     BPS code of those points, computed ONCE per object
-          vertices.npy (sumV,3) f32, vertex_offsets.npy (K+1,) i64   ragged canonical meshes
-          faces.npy (sumF,3) i32 (local to its object), face_offsets.npy (K+1,) i64
+          index.json                    [{"name", "hash", "vertices": [lo, hi], "faces": [lo, hi]}]
+          table.npy (K,) structured     points (1024,3) f32 canonical surface points (metres,
+                                        object frame); bps (4096,) f32 their BPS code,
+                                        computed ONCE per object (absent with --no-bps)
+          vertices.npy (sumV,3) f32, faces.npy (sumF,3) i32   ragged canonical meshes
+                                        (faces local to their object; opened only on demand)
       splits/<split>/extra/<name>.npy   per-sequence arrays added later (``Store.add_array``),
                                         e.g. latent token targets written by ``hoflow encode``
 
@@ -97,6 +101,17 @@ def field_spec(frames: int, hands: tuple[str, ...] = SIDES) -> dict[str, dict]:
         spec[f"{s}_betas"] = ("float32", (10,), False)
         spec[f"{s}_contact"] = ("bool", (frames,), True)
     return {k: {"dtype": d, "shape": list(sh), "per_frame": pf} for k, (d, sh, pf) in spec.items()}
+
+
+def record_dtype(fields: dict[str, dict]) -> np.dtype:
+    """The structured dtype of one sequence's row in ``records.npy`` (from ``field_spec``)."""
+    return np.dtype([(k, np.dtype(v["dtype"]), tuple(v["shape"])) for k, v in fields.items()])
+
+
+def object_dtype(points: int, bps_dim: int | None) -> np.dtype:
+    """The structured dtype of one row of an object part's ``table.npy``."""
+    cols = [("points", np.float32, (points, 3))]
+    return np.dtype(cols + ([("bps", np.float32, (bps_dim,))] if bps_dim else []))
 
 
 def pad_frames(a: np.ndarray, frames: int) -> np.ndarray:
@@ -193,17 +208,19 @@ class ObjectTable:
     """
 
     def __init__(self, root: Path, info: dict):
-        parts = [root / s["path"] / "objects" for s in info["shards"] if s["objects"][1] > s["objects"][0]]
+        self._parts = [root / s["path"] / "objects" for s in info["shards"]
+                       if s["objects"][1] > s["objects"][0]]
         self.names: list[str] = []
-        for d in parts:
-            self.names += [e["name"] for e in json.loads((d / "index.json").read_text())]
+        self._ranges: list[tuple[list, list]] = []
+        for d in self._parts:
+            for e in json.loads((d / "index.json").read_text(encoding="utf-8")):
+                self.names.append(e["name"])
+                self._ranges.append((e["vertices"], e["faces"]))
         self._index = {n: i for i, n in enumerate(self.names)}
-        self.points = _Chunked([_mmap(d / "points.npy") for d in parts]) if parts else None
-        has_bps = bool(parts) and all((d / "bps.npy").is_file() for d in parts)
-        self.bps = _Chunked([_mmap(d / "bps.npy") for d in parts]) if has_bps else None
-        self._mesh = [tuple(_mmap(d / f"{k}.npy") for k in
-                            ("vertices", "vertex_offsets", "faces", "face_offsets")) for d in parts]
-        self._starts = np.cumsum([0] + [len(m[1]) - 1 for m in self._mesh]).astype(np.int64)
+        tables = [_mmap(d / "table.npy") for d in self._parts]
+        self.points = _Chunked([t["points"] for t in tables]) if tables else None
+        has_bps = bool(tables) and all("bps" in t.dtype.names for t in tables)
+        self.bps = _Chunked([t["bps"] for t in tables]) if has_bps else None
 
     def __len__(self) -> int:
         return len(self.names)
@@ -214,12 +231,15 @@ class ObjectTable:
         return self._index[name]
 
     def mesh(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Canonical mesh of object ``i``: copies, read on demand (no lasting memory map)."""
         if not 0 <= i < len(self):
             raise IndexError(f"object {i} out of range for {len(self)} objects")
-        c = int(np.searchsorted(self._starts, i, side="right") - 1)
-        v, vo, f, fo = self._mesh[c]
-        j = i - int(self._starts[c])
-        return v[vo[j]:vo[j + 1]], f[fo[j]:fo[j + 1]]
+        d = self._parts[int(np.searchsorted(self.points.starts, i, side="right") - 1)]
+        (v0, v1), (f0, f1) = self._ranges[i]
+        v, f = _mmap(d / "vertices.npy"), _mmap(d / "faces.npy")
+        out = np.array(v[v0:v1]), np.array(f[f0:f1])
+        del v, f  # closes the maps
+        return out
 
 
 class Split:
@@ -230,10 +250,11 @@ class Split:
         self.store, self.name = store, name
         shards = [s for s in store.info["shards"] if s["split"] == name]
         self._dirs = [store.path / s["path"] for s in shards]
+        records = [_mmap(d / "records.npy") for d in self._dirs] or [
+            np.zeros(0, record_dtype(store.info["fields"]))]
+        # one strided (zero-copy) view per field and shard over the shard's single memmap
         self.columns: dict[str, _Chunked] = {
-            k: _Chunked([_mmap(d / f"{k}.npy") for d in self._dirs] or
-                        [np.zeros((0, *v["shape"]), v["dtype"])])
-            for k, v in store.info["fields"].items()}
+            k: _Chunked([r[k] for r in records]) for k in store.info["fields"]}
         self._extra = set(store.info.get("extra", {}).get(name, {}))
         for k, e in store.info.get("extra", {}).get(name, {}).items():
             self.columns[k] = _Chunked([_mmap(store.path / e["path"])])
@@ -298,6 +319,18 @@ class Split:
                         hands=hands, metadata=self.metadata(i))
 
 
+def _ensure_open_files(n: int) -> None:
+    """Each memory map holds a file descriptor: raise the soft limit if a store needs more."""
+    try:
+        import resource
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        want = n if hard == resource.RLIM_INFINITY else min(n, hard)
+        if soft != resource.RLIM_INFINITY and soft < want:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    except (ImportError, ValueError, OSError):  # not POSIX, or not allowed: keep the limit
+        pass
+
+
 class Store:
     """Open a store folder read-only. ``store.split('train')``, ``store.objects``,
     ``store.prompts``; ``add_array`` / ``array_writer`` register extra per-sequence arrays."""
@@ -305,6 +338,7 @@ class Store:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.info = read_info(self.path)
+        _ensure_open_files(2 * len(self.info["shards"]) + 256)
         self._objects: ObjectTable | None = None
         self._prompts: list[str] | None = None
         self._splits: dict[str, Split] = {}

@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from hoflow.data.store import (FORMAT, FORMAT_VERSION, OBJECT_POINTS, SIDES, field_spec,
-                               pad_frames, read_info)
+                               object_dtype, pad_frames, read_info, record_dtype)
 from hoflow.errors import InputError, OutputExistsError
 from hoflow.utils.io import atomic_write_text
 
@@ -86,7 +86,7 @@ class StoreWriter:
     """
 
     def __init__(self, path: str | os.PathLike, *, dataset: str, frames: int = 160,
-                 shard_size: int = 4096, force: bool = False, resume: bool = False,
+                 shard_size: int = 16384, force: bool = False, resume: bool = False,
                  provenance: dict | None = None, bps_fn: Callable | None | bool = None,
                  object_points: int = OBJECT_POINTS, hands: tuple[str, ...] = SIDES):
         if not hands or any(h not in SIDES for h in hands):
@@ -96,7 +96,7 @@ class StoreWriter:
                              got=f"{frames}/{shard_size}")
         self.path = Path(path)
         self.bps_fn = None if bps_fn is False else (bps_fn or _default_bps())
-        self._buffers: dict[str, list[dict]] = {}
+        self._pending: dict[str, dict] = {}  # split -> the shard being filled
         if resume and (self.path / "store.json").is_file():
             self.info = read_info(self.path)
             want = {"dataset": dataset, "frames": frames, "shard_size": shard_size,
@@ -182,58 +182,86 @@ class StoreWriter:
             self._commit_info()
 
     def add(self, split: str, record: dict) -> None:
-        buf = self._buffers.setdefault(split, [])
-        buf.append(record)
-        if len(buf) >= self.info["shard_size"]:
+        """Write one record's (padded) arrays straight into the pending shard of ``split``.
+
+        Memory stays flat: rows go into a memmap in the shard's temp folder; only the table
+        rows (object, prompt, convention, metadata) wait in memory until the shard commits."""
+        pend = self._pending.get(split) or self._start_shard(split)
+        frames, spec, rows, i = self.info["frames"], self.info["fields"], pend["rows"], pend["count"]
+        for k, a in record["arrays"].items():
+            if k not in spec:  # a hand this store does not keep
+                raise InputError(_source(record), k.split("_")[0] + " hand",
+                                 f"only the hands {self.info['hands']} kept by this store "
+                                 "(prepare with --hands right,left)", got="present")
+            rows[k][i] = pad_frames(a, frames) if spec[k]["per_frame"] else a
+        rows["length"][i] = min(int(rows["length"][i]), frames)  # truncated sequences
+        pend["tables"].append((record["object"], record.get("prompt") or "",
+                               _jsonable(record.get("convention") or {}),
+                               _jsonable(record.get("meta") or {})))
+        pend["source_end"] = record.get("source_pos")
+        pend["count"] += 1
+        if pend["count"] >= self.info["shard_size"]:
             self.flush(split)
 
+    def _start_shard(self, split: str) -> dict:
+        index = len([s for s in self.info["shards"] if s["split"] == split])
+        final = self.path / "splits" / split / f"shard-{index:05d}"
+        tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        (tmp / "objects").mkdir(parents=True)
+        rows = np.lib.format.open_memmap(tmp / "records.npy", mode="w+",
+                                         dtype=record_dtype(self.info["fields"]),
+                                         shape=(self.info["shard_size"],))
+        self._pending[split] = {"final": final, "tmp": tmp, "rows": rows, "count": 0,
+                                "tables": [], "source_end": None}
+        return self._pending[split]
+
+    def abort(self) -> None:
+        """Drop every pending (uncommitted) shard and its temp folder."""
+        for pend in self._pending.values():
+            pend["rows"] = None
+            shutil.rmtree(pend["tmp"], ignore_errors=True)
+        self._pending = {}
+
     def flush(self, split: str) -> None:
-        """Commit the buffered sequences of ``split`` as one shard (no-op when empty)."""
-        buf = self._buffers.get(split) or []
-        if not buf:
+        """Commit the pending sequences of ``split`` as one shard (no-op when none)."""
+        pend = self._pending.get(split)
+        if not pend or not pend["count"]:
             return
-        frames, spec = self.info["frames"], self.info["fields"]
+        n, rows, tmp, final = pend["count"], pend["rows"], pend["tmp"], pend["final"]
         n_obj, n_prompt = self.info["num_objects"], self.info["num_prompts"]
         new_objs: list[tuple[ObjectEntry, str, str, np.ndarray]] = []
         new_prompts: list[str] = []
-        cols = {k: np.zeros((len(buf), *v["shape"]), v["dtype"]) for k, v in spec.items()}
         conventions = self.info["conventions"]
         n_conv = len(conventions)
-        for i, rec in enumerate(buf):
-            for k, a in rec["arrays"].items():
-                if k not in spec:  # a hand this store does not keep
-                    raise InputError(_source(rec), k.split("_")[0] + " hand",
-                                     f"only the hands {self.info['hands']} kept by this store "
-                                     "(prepare with --hands right,left)", got="present")
-                cols[k][i] = pad_frames(a, frames) if spec[k]["per_frame"] else a
-            cols["object_id"][i] = self._object_id(rec["object"], n_obj, new_objs)
-            prompt = rec.get("prompt") or ""
-            if prompt not in self._prompt_index:
-                self._prompt_index[prompt] = n_prompt + len(new_prompts)
-                new_prompts.append(prompt)
-            cols["prompt_id"][i] = self._prompt_index[prompt]
-            conv = _jsonable(rec.get("convention") or {})
-            if conv not in conventions:
-                conventions.append(conv)
-            cols["convention_id"][i] = conventions.index(conv)
-        cols["length"] = np.minimum(cols["length"], frames).astype(np.int32)  # truncated
-        index = len([s for s in self.info["shards"] if s["split"] == split])
-        rel = f"splits/{split}/shard-{index:05d}"
-        final = self.path / rel
-        tmp = final.parent / f".tmp-{final.name}-{os.getpid()}"
         try:
-            if tmp.exists():
-                shutil.rmtree(tmp)
-            (tmp / "objects").mkdir(parents=True)
-            for k, a in cols.items():
-                _save_npy(tmp / f"{k}.npy", a)
+            ids = np.zeros((n, 3), np.int32)
+            for i, (obj, prompt, conv, _) in enumerate(pend["tables"]):
+                if prompt not in self._prompt_index:
+                    self._prompt_index[prompt] = n_prompt + len(new_prompts)
+                    new_prompts.append(prompt)
+                if conv not in conventions:
+                    conventions.append(conv)
+                ids[i] = (self._object_id(obj, n_obj, new_objs), self._prompt_index[prompt],
+                          conventions.index(conv))
+            for j, k in enumerate(("object_id", "prompt_id", "convention_id")):
+                rows[k][:n] = ids[:, j]
+            rows.flush()
+            if n < len(rows):  # a split's last shard: keep only the filled rows
+                _save_npy(tmp / "records.part.npy", rows[:n])
+                pend["rows"] = rows = None
+                os.replace(tmp / "records.part.npy", tmp / "records.npy")
+            else:
+                pend["rows"] = rows = None
+                with open(tmp / "records.npy", "rb+") as f:
+                    os.fsync(f.fileno())
             _write_json(tmp / "prompts.json", new_prompts)
-            _write_json(tmp / "meta.json", [_jsonable(r.get("meta") or {}) for r in buf])
+            _write_json(tmp / "meta.json", [t[3] for t in pend["tables"]])
             if new_objs:
                 self._write_objects(tmp / "objects", new_objs)
             os.rename(tmp, final)
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
             for obj, base, h, _ in new_objs:  # roll back the in-memory tables
                 self._obj_keys.pop((base, h), None)
                 if self._obj_index.get(obj.name, -1) >= n_obj:
@@ -241,16 +269,18 @@ class StoreWriter:
             for p in new_prompts:
                 self._prompt_index.pop(p, None)
             del conventions[n_conv:]
+            self.abort()
             raise
-        self.info["shards"].append({"split": split, "path": rel, "count": len(buf),
+        del self._pending[split]
+        self.info["shards"].append({"split": split,
+                                    "path": final.relative_to(self.path).as_posix(), "count": n,
                                     "objects": [n_obj, n_obj + len(new_objs)],
                                     "prompts": [n_prompt, n_prompt + len(new_prompts)],
-                                    "source_end": buf[-1].get("source_pos")})
-        self.info["splits"].setdefault(split, {"count": 0})["count"] += len(buf)
+                                    "source_end": pend["source_end"]})
+        self.info["splits"].setdefault(split, {"count": 0})["count"] += n
         self.info["num_objects"] += len(new_objs)
         self.info["num_prompts"] += len(new_prompts)
         self._commit_info()
-        self._buffers[split] = []
 
     def _object_id(self, obj: ObjectEntry, n_obj: int, new_objs: list) -> int:
         """Id of ``obj`` in the object table, appending (points + BPS, once) if it is new."""
@@ -287,23 +317,26 @@ class StoreWriter:
 
     @staticmethod
     def _write_objects(d: Path, objs: list) -> None:
-        vo = np.cumsum([0] + [len(o.vertices) for o, *_ in objs]).astype(np.int64)
-        fo = np.cumsum([0] + [len(o.faces) for o, *_ in objs]).astype(np.int64)
-        _write_json(d / "index.json", [{"name": o.name, "base": b, "hash": h}
-                                       for o, b, h, _ in objs])
-        _save_npy(d / "points.npy", np.stack([o.points for o, *_ in objs]).astype(np.float32))
-        if objs[0][3] is not None:
-            _save_npy(d / "bps.npy", np.stack([b for *_, b in objs]).astype(np.float32))
+        vo = np.cumsum([0] + [len(o.vertices) for o, *_ in objs]).tolist()
+        fo = np.cumsum([0] + [len(o.faces) for o, *_ in objs]).tolist()
+        _write_json(d / "index.json", [
+            {"name": o.name, "base": b, "hash": h, "vertices": vo[k:k + 2], "faces": fo[k:k + 2]}
+            for k, (o, b, h, _) in enumerate(objs)])
+        with_bps = objs[0][3] is not None
+        table = np.zeros(len(objs), object_dtype(len(objs[0][0].points),
+                                                 len(objs[0][3]) if with_bps else None))
+        table["points"] = np.stack([o.points for o, *_ in objs])
+        if with_bps:
+            table["bps"] = np.stack([b for *_, b in objs])
+        _save_npy(d / "table.npy", table)
         _save_npy(d / "vertices.npy",
                   np.concatenate([np.asarray(o.vertices, np.float32) for o, *_ in objs]))
         _save_npy(d / "faces.npy",
                   np.concatenate([np.asarray(o.faces, np.int32) for o, *_ in objs]))
-        _save_npy(d / "vertex_offsets.npy", vo)
-        _save_npy(d / "face_offsets.npy", fo)
 
     def close(self, complete: bool = True) -> None:
         """Commit every partial shard; mark the store complete (readers accept either)."""
-        for split in list(self._buffers):
+        for split in list(self._pending):
             self.flush(split)
         if complete:
             self.info["status"] = "complete"
