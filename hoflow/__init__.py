@@ -6,4 +6,12 @@ transformer with a flow-matching head). See README.md.
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "Pipeline"]
+
+
+def __getattr__(name: str):
+    # Lazy, so `import hoflow` (and `hoflow --help`) does not import torch.
+    if name == "Pipeline":
+        from hoflow.pipeline import Pipeline
+        return Pipeline
+    raise AttributeError(name)

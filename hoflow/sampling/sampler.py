@@ -39,7 +39,8 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
                   cfg: float = 1.5, solver: str = "heun", steps: int = 8,
                   generator: torch.Generator | None = None, noise: Tensor | None = None,
                   orders: Tensor | None = None, finalised_only: bool = True,
-                  cfg_schedule: str = "constant", num_tokens: int | None = None) -> SampleOutput:
+                  cfg_schedule: str = "constant", num_tokens: int | None = None,
+                  progress=None) -> SampleOutput:
     """Generate token sequences for B conditions.
 
     Args:
@@ -49,6 +50,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         solver / steps: ODE solver of the head ('euler', 'midpoint', 'heun', 'dopri5').
         generator: CPU generator for noise and orders (seeded per call for reproducibility).
         noise: optional (B, L, D) initial noise per position; orders: optional (B, L).
+        progress: optional ``callable(done_iterations, total)`` (e.g. a tqdm update).
     """
     cfgm = model.cfg
     B = e_text.shape[0]
@@ -108,4 +110,6 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         # keep only the finalised ones (the last n_cur - n_next of the slice)
         fin = pos[:, k - (n_cur - n_next):]
         tokens.scatter_(1, fin[..., None].expand(-1, -1, D), x1[:, k - (n_cur - n_next):])
+        if progress is not None:
+            progress(it + 1, len(counts) - 1)
     return SampleOutput(tokens, head_rows, len(counts) - 1, len(counts) - 1)

@@ -1,0 +1,56 @@
+"""``hoflow train vae|flow``: one training loop for CPU, one GPU or torchrun DDP."""
+
+from __future__ import annotations
+
+import argparse
+
+from hoflow.commands._train_args import add_training_args, parse_overrides, train_config
+
+EXAMPLES = """examples:
+  hoflow train vae --data data/store --preset small --out runs/vae --max-steps 4000
+  hoflow train flow --vae runs/vae/last.pt --data data/store --preset small --out runs/flow
+  hoflow train vae --data data/grab --init runs/vae_graspxl/last.pt --lr 1e-4 --out runs/vae_grab
+  hoflow train vae --data data/store --out runs/vae --resume          # after a crash
+  torchrun --nproc_per_node 4 -m hoflow train vae --data data/graspxl --preset paper --out runs/p
+"""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="stage", metavar="{vae,flow}")
+    v = sub.add_parser("vae", help="train the Inter-VAE", epilog=EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_training_args(v, lr=2e-4, min_lr=2e-5)
+    v.add_argument("--hand", choices=("builtin", "mano"), default="builtin")
+    v.add_argument("--mano-dir", default=None)
+    v.add_argument("--no-augment", action="store_true", help="no random global rotations")
+    f = sub.add_parser("flow", help="train the masked autoregressive flow model",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_training_args(f, lr=1e-4, min_lr=1e-5)
+    f.add_argument("--vae", required=True, help="the frozen VAE checkpoint")
+    f.add_argument("--variant", choices=("mar", "parallel"), default="mar",
+                   help="mar = R4 full model; parallel = R3 (all tokens in one step)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.stage is None:
+        print("usage: hoflow train {vae,flow} ...  (see hoflow train --help)")
+        return 2
+    over = parse_overrides(args.set)
+    if args.stage == "vae":
+        from hoflow.training.vae import train_vae
+
+        t = train_vae(args.data, args.out, args.preset, train=train_config(args),
+                      hand=args.hand, mano_dir=args.mano_dir, init=args.init,
+                      resume=args.resume, force=args.force, augment=not args.no_augment,
+                      overrides=over, progress=not args.no_progress)
+    else:
+        from hoflow.training.flow import train_flow
+
+        if args.variant != "mar":
+            over["variant"] = args.variant
+        t = train_flow(args.data, args.vae, args.out, args.preset, train=train_config(args),
+                       init=args.init, resume=args.resume, force=args.force, overrides=over,
+                       progress=not args.no_progress)
+    if t.dist.is_main:
+        print(f"{args.stage}: {t.state.step} steps; checkpoint {t.ckpt_path}")
+    return 0

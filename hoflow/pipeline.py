@@ -1,0 +1,190 @@
+"""Text + mesh -> hand-object motion, in one object.
+
+    >>> from hoflow import Pipeline
+    >>> pipe = Pipeline.from_pretrained("small")          # the bundled checkpoint
+    >>> seqs = pipe.generate("pick up the mug", "mug.obj", num_samples=4, seed=0)
+    >>> seqs[0].save("mug_0.npz")
+
+Steps: load + validate the mesh (metres; centred on its bounding box, as training objects
+are), sample 1024 canonical points, BPS-encode them, embed the prompt with the checkpoint's
+frozen text encoder, run the iterative unmasking sampler (CFG, flow head on finalised tokens
+only), un-standardise the tokens, decode them with the frozen Inter-VAE decoders, and return
+:class:`hoflow.data.sequence.Sequence` objects in the VAE's scene frame (the object's frame-0
+translation at the origin, the training data's up axis, z for the bundled model).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hoflow.config import VAEConfig
+from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
+from hoflow.errors import InputError
+from hoflow.geometry.bps import bps_encode
+from hoflow.geometry.mesh import center_mesh, load_mesh, validate_mesh
+from hoflow.models.conditioning import get_text_encoder
+from hoflow.models.flow_config import FlowConfig
+from hoflow.models.mar import FlowModel
+from hoflow.sampling.decode import decode_tokens
+from hoflow.sampling.sampler import sample_tokens
+from hoflow.training.checkpoint import load_checkpoint
+from hoflow.training.distributed import resolve_device
+from hoflow.training.vae import build_vae
+
+BUNDLED = {"small": "hoflow-small.pt"}
+
+
+def bundled_checkpoint(name: str = "small") -> Path:
+    """Path of a checkpoint shipped inside the package (``hoflow/assets/checkpoints``)."""
+    return Path(str(resources.files("hoflow") / "assets" / "checkpoints" / BUNDLED[name]))
+
+
+@dataclass
+class GenerationStats:
+    seconds: float = 0.0
+    sequences: int = 0
+    head_rows: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Pipeline:
+    """A trained flow model + its frozen Inter-VAE, ready to generate."""
+
+    def __init__(self, flow: FlowModel, vae, config: dict, device: torch.device,
+                 source: str = "checkpoint"):
+        self.flow, self.vae, self.config, self.device = flow, vae, config, device
+        self.cfg: FlowConfig = flow.cfg
+        self.mean = torch.tensor(config["token_mean"], dtype=torch.float32, device=device)
+        self.std = torch.tensor(config["token_std"], dtype=torch.float32, device=device)
+        self.fps = float(config.get("fps", 20.0))
+        self.hands = tuple(config.get("hands", ["right"]))
+        self.hand_kind = config["vae"].get("hand", "builtin")
+        self.source = source
+        self.last_stats = GenerationStats()
+
+    # ------------------------------------------------------------------------ loading
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | Path = "small", device: str = "auto",
+                        mano_dir: str | None = None, use_ema: bool = True) -> "Pipeline":
+        """Load a bundled model by name ('small') or a flow / pipeline checkpoint file."""
+        path = bundled_checkpoint(str(name_or_path)) if str(name_or_path) in BUNDLED \
+            else Path(name_or_path).expanduser()
+        if str(name_or_path) in BUNDLED and not path.is_file():
+            raise InputError(path, None, "the bundled checkpoint (it ships with hoflow; "
+                             "reinstall the package)", got="missing")
+        ck = load_checkpoint(path, map_location="cpu")
+        if ck.get("kind") not in ("flow", "pipeline"):
+            raise InputError(path, "kind", "a flow or pipeline checkpoint (a VAE checkpoint "
+                             "alone cannot generate)", got=repr(ck.get("kind")))
+        dev = resolve_device(device)
+        conf = ck["config"]
+        flow = FlowModel(FlowConfig.from_dict(conf["flow"]))
+        flow.load_state_dict(ck["ema"] if use_ema and ck.get("ema") else ck["model"])
+        vae = build_vae(VAEConfig.from_dict(conf["vae"]["vae"]), conf["vae"].get("hand",
+                        "builtin"), mano_dir)
+        vae.load_state_dict(ck["extra"]["vae_state"])
+        return cls(flow.to(dev).eval(), vae.to(dev).eval(), conf, dev, source=str(path))
+
+    # ------------------------------------------------------------------------ inputs
+    def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
+                       seed: int = 0) -> ObjectInfo:
+        """A mesh path, a (vertices, faces) pair, or an ObjectInfo -> centred ObjectInfo."""
+        if isinstance(mesh, ObjectInfo):
+            return mesh
+        if isinstance(mesh, (str, Path)):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                m = load_mesh(mesh, scale=scale)
+            if m.likely_millimetres:
+                raise InputError(mesh, "size", "an object in metres (largest extent "
+                                 f"{float(np.ptp(m.vertices, 0).max()):.1f} m looks like "
+                                 "millimetres; pass --scale 0.001)")
+            v, f = m.vertices, m.faces
+            name = name or Path(mesh).stem
+        else:
+            v, f = validate_mesh(*mesh)
+            v = v * (scale or 1.0)
+        extent = float(np.ptp(v, axis=0).max())
+        if not 0.01 <= extent <= 0.6:
+            raise InputError(name or "mesh", "size", "a hand-held object 1-60 cm across "
+                             "(use --scale to convert units)", got=f"{extent * 100:.1f} cm")
+        v, _ = center_mesh(v, "bbox")
+        return ObjectInfo.from_mesh(name or "object", v.astype(np.float32), f, seed=seed)
+
+    # ------------------------------------------------------------------------ generation
+    @torch.no_grad()
+    def generate(self, text: str, mesh, num_samples: int = 1, seed: int = 0, **kw
+                 ) -> list[Sequence]:
+        """K samples for one prompt and one object (one batch)."""
+        obj = self.prepare_object(mesh, name=kw.pop("name", None), scale=kw.pop("scale", None))
+        return self.generate_many([(text, obj)], num_samples=num_samples, seed=seed, **kw)[0]
+
+    @torch.no_grad()
+    def generate_many(self, requests: list[tuple[str, object]], num_samples: int = 1,
+                      seed: int = 0, iterations: int | None = None, cfg: float | None = None,
+                      solver: str | None = None, steps: int | None = None,
+                      frames: int | None = None, hands: tuple[str, ...] | None = None,
+                      bf16: bool = False, progress=None) -> list[list[Sequence]]:
+        """Many (prompt, mesh) requests x K samples in ONE batched sampler run.
+
+        Sample k of request r uses the generator seeded ``seed + 1000·r + k``, so a sample
+        does not depend on what else is in the batch.
+        """
+        t0 = time.perf_counter()
+        c = self.cfg
+        L = c.num_tokens if frames is None else _tokens_for(frames, c.num_tokens)
+        objs = [self.prepare_object(m) for _, m in requests]
+        texts = [t for t, _ in requests]
+        e_text = get_text_encoder(c.text_encoder).encode(texts)
+        e_bps = torch.from_numpy(bps_encode(np.stack([o.points for o in objs])))
+        rows = [(r, k) for r in range(len(requests)) for k in range(num_samples)]
+        idx = torch.tensor([r for r, _ in rows])
+        noise, orders = [], []
+        for r, k in rows:
+            g = torch.Generator().manual_seed(seed + 1000 * r + k)
+            noise.append(torch.randn(L, c.token_dim, generator=g))
+            orders.append(torch.argsort(torch.rand(L, generator=g)))
+        dev = self.device
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
+            out = sample_tokens(self.flow, e_text[idx].to(dev), e_bps[idx].to(dev),
+                                iterations=iterations or c.iterations,
+                                cfg=c.cfg if cfg is None else cfg, solver=solver or c.solver,
+                                steps=steps or c.ode_steps, noise=torch.stack(noise),
+                                orders=torch.stack(orders), num_tokens=L, progress=progress)
+        tokens = out.tokens.float() * self.std + self.mean
+        dec = decode_tokens(self.vae, tokens, tuple(hands or self.hands))
+        results: list[list[Sequence]] = [[] for _ in requests]
+        for i, (r, k) in enumerate(rows):
+            hp = {}
+            for side in ("right", "left"):
+                if side in dec:
+                    d = dec[side]
+                    hp[side] = HandParams(d["global_orient"][i].cpu().numpy(),
+                                          d["hand_pose"][i].cpu().numpy(),
+                                          d["transl"][i].cpu().numpy(),
+                                          hand_model=self.hand_kind)
+            results[r].append(Sequence(
+                fps=self.fps, text=texts[r], object=objs[r],
+                object_pose=dec["object_pose"][i].cpu().numpy().astype(np.float32), hands=hp,
+                metadata={"generator": "hoflow", "checkpoint": self.source, "seed": seed,
+                          "sample": k, "up_axis": "z",
+                          "sampler": {"iterations": iterations or c.iterations,
+                                      "cfg": c.cfg if cfg is None else cfg,
+                                      "solver": solver or c.solver,
+                                      "steps": steps or c.ode_steps}}))
+        self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), out.head_rows)
+        return results
+
+
+def _tokens_for(frames: int, max_tokens: int) -> int:
+    if frames % 4 or not 4 <= frames <= 4 * max_tokens:
+        raise InputError("--frames", None, f"a multiple of 4 between 4 and {4 * max_tokens}",
+                         got=frames)
+    return frames // 4

@@ -1,0 +1,102 @@
+"""Flow-stage training on latent tokens written into a store by ``hoflow encode``.
+
+    hoflow train flow --vae runs/vae/last.pt --data STORE --preset small --out runs/flow
+
+Tokens are standardised per channel with the train split's mean / std (stored in the
+checkpoint; the sampler undoes it) — our choice, as latent diffusion models do, because a VAE
+with β = 1e-4 leaves latents of arbitrary scale while the flow's noise prior is N(0, I).
+Text embeddings are computed once per distinct prompt of the store with the config's frozen
+encoder; BPS codes come from the store's object table (computed once per object).
+
+A flow checkpoint's ``config`` holds ``flow`` (FlowConfig dict), ``token_mean`` /
+``token_std`` (lists), ``vae`` (the VAE checkpoint's config, so decoding needs nothing else)
+and ``hands`` (which hands the training data had). Its ``extra["vae_state"]`` keeps the
+frozen VAE weights, making the flow checkpoint a complete generator.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hoflow.data.store import Store
+from hoflow.data.torch_dataset import StoreDataset
+from hoflow.errors import InputError
+from hoflow.models.conditioning import get_text_encoder
+from hoflow.models.flow_config import FlowConfig, get_flow_config
+from hoflow.models.mar import FlowModel
+from hoflow.training.checkpoint import load_checkpoint
+from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.training.vae import TOKEN_FIELD
+
+KIND = "flow"
+
+
+class FlowItems:
+    """Batches of ``tokens`` (B,L,D) standardised, ``e_text`` (B,T), ``e_bps`` (B,4096)."""
+
+    def __init__(self, store: Store, split: str, text_encoder: str, mean: np.ndarray,
+                 std: np.ndarray, token_field: str = TOKEN_FIELD):
+        if token_field not in store.split(split).fields:
+            raise InputError(store.path, token_field, f"latent tokens in split {split!r} "
+                             "(run `hoflow encode --checkpoint VAE --data STORE` first)")
+        self.data = StoreDataset(store, split, fields=[token_field, "prompt_id", "object_bps"])
+        self.field = token_field
+        self.text = get_text_encoder(text_encoder).encode(store.prompts)
+        self.mean = torch.as_tensor(mean, dtype=torch.float32)
+        self.std = torch.as_tensor(std, dtype=torch.float32)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitems__(self, indices) -> dict[str, torch.Tensor]:
+        raw = self.data.batch(list(indices))
+        return {"tokens": (raw[self.field].float() - self.mean) / self.std,
+                "e_text": self.text[raw["prompt_id"].long()],
+                "e_bps": raw["object_bps"].float()}
+
+
+def token_stats(store: Store, split: str = "train", token_field: str = TOKEN_FIELD,
+                max_items: int = 100_000) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and std of the tokens of ``split`` (float64 accumulation)."""
+    sp = store.split(split)
+    n = min(len(sp), max_items)
+    tok = sp.batch(np.arange(n), [token_field])[token_field].astype(np.float64)
+    tok = tok.reshape(-1, tok.shape[-1])
+    return tok.mean(0).astype(np.float32), np.maximum(tok.std(0), 1e-4).astype(np.float32)
+
+
+def train_flow(data: str | Path, vae_checkpoint: str | Path, out: str | Path,
+               preset: str = "small", *, train: TrainConfig | None = None,
+               init: str | None = None, resume: bool = False, force: bool = False,
+               overrides: dict | None = None, progress: bool = True) -> Trainer:
+    """Train (or resume / fine-tune) the flow model on a store's encoded ``train`` split."""
+    store = Store(data)
+    vae_ck = load_checkpoint(vae_checkpoint, kind="vae")
+    tok_shape = None
+    if TOKEN_FIELD in store.split("train").fields:
+        tok_shape = store.split("train").batch([0], [TOKEN_FIELD])[TOKEN_FIELD].shape[1:]
+    if tok_shape is None:
+        raise InputError(data, TOKEN_FIELD, "latent tokens (run `hoflow encode` first)")
+    cfg = get_flow_config(preset, num_tokens=int(tok_shape[0]), token_dim=int(tok_shape[1]),
+                          **(overrides or {}))
+    if resume and (Path(out) / "last.pt").exists():
+        cfg = FlowConfig.from_dict(load_checkpoint(Path(out) / "last.pt")["config"]["flow"])
+    mean, std = token_stats(store)
+    items = FlowItems(store, "train", cfg.text_encoder, mean, std)
+    model = FlowModel(cfg)
+    model_config = {"flow": cfg.to_dict(), "token_mean": mean.tolist(),
+                    "token_std": std.tolist(), "vae": vae_ck["config"],
+                    "hands": list(store.info.get("hands", ["right"])),
+                    "fps": float(store.split("train").batch([0], ["fps"])["fps"][0]),
+                    "frames": store.frames}
+    vae_state = vae_ck["ema"] if vae_ck.get("ema") else vae_ck["model"]
+    trainer = Trainer(model, lambda m, b: m(b), items, train or TrainConfig(lr=1e-4,
+                      min_lr=1e-5), out, kind=KIND, model_config=model_config, init=init,
+                      resume=resume, force=force, progress=progress,
+                      extra={"data": str(data), "vae_checkpoint": str(vae_checkpoint),
+                             "vae_state": vae_state})
+    trainer.fit()
+    return trainer
