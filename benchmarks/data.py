@@ -18,6 +18,7 @@ overhead, not disk speed. Prints a markdown table and saves it to ``--out``.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import tempfile
 import time
@@ -71,7 +72,20 @@ def bench(num: int, frames: int, workdir: Path) -> list[tuple[str, float]]:
         for f in files:
             w.add("train", record_from_sequence(Sequence.load(f)))
         w.close()
-    rows.append(("prepare: motion files -> store (incl. BPS per object)", _rate(num, prepare)))
+    rows.append(("prepare: motion files -> store (StoreWriter, incl. BPS per object)",
+                 _rate(num, prepare)))
+    from hoflow.cli import main as cli
+    for w in (0, 2):
+        argv = ["data", "prepare", "--dataset", "synthetic", "--root", str(motion), "--out",
+                str(workdir / f"cli{w}"), "--frames", str(frames), "--workers", str(w)]
+        rows.append((f"prepare: `hoflow data prepare --workers {w}`", _rate(num, lambda: cli(argv))))
+    gx = Path(os.environ.get("HOFLOW_SHARED_DATA", "/work/shared/data")) / "graspxl_example"
+    if gx.is_dir():
+        n_gx = len(list(gx.rglob("mano_*.npy")))
+        argv = ["data", "prepare", "--dataset", "graspxl", "--root", str(gx), "--out",
+                str(workdir / "gx"), "--splits", "all", "--hands", "right"]
+        rows.append((f"prepare: real GraspXL example ({n_gx} files, mesh load + sampling + BPS)",
+                     _rate(n_gx, lambda: cli(argv))))
     store = Store(store_dir)
     rng = np.random.default_rng(1)
     order = rng.permutation(num)

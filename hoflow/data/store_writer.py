@@ -49,6 +49,32 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
         os.fsync(f.fileno())
 
 
+def _shrink_npy(path: Path, n: int, full: int) -> None:
+    """Keep the first ``n`` rows of a 1-D ``.npy`` of ``full`` rows in place, then fsync.
+
+    Rewrites the header's shape (padded to its old length, which the .npy format allows) and
+    truncates the data: no copy, no second file."""
+    with open(path, "r+b") as f:
+        if n < full:
+            version = np.lib.format.read_magic(f)
+            start = f.tell()  # header-length field follows the magic
+            read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                    else np.lib.format.read_array_header_2_0)
+            _, _, dtype = read(f)
+            offset = f.tell()
+            head = start + (2 if version == (1, 0) else 4)
+            text = repr({"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+                         "shape": (n,)})
+            room = offset - head - 1
+            if len(text) > room:  # cannot happen: fewer rows never need more digits
+                raise RuntimeError("npy header does not fit")
+            f.seek(head)
+            f.write((text + " " * (room - len(text)) + "\n").encode("latin1"))
+            f.truncate(offset + n * dtype.itemsize)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def _write_json(path: Path, obj: Any) -> None:
     with open(path, "w", encoding="utf-8") as f:
         json.dump(obj, f)
@@ -248,14 +274,9 @@ class StoreWriter:
             for j, k in enumerate(("object_id", "prompt_id", "convention_id")):
                 rows[k][:n] = ids[:, j]
             rows.flush()
-            if n < len(rows):  # a split's last shard: keep only the filled rows
-                _save_npy(tmp / "records.part.npy", rows[:n])
-                pend["rows"] = rows = None
-                os.replace(tmp / "records.part.npy", tmp / "records.npy")
-            else:
-                pend["rows"] = rows = None
-                with open(tmp / "records.npy", "rb+") as f:
-                    os.fsync(f.fileno())
+            full = len(rows)
+            pend["rows"] = rows = None  # unmap before resizing
+            _shrink_npy(tmp / "records.npy", n, full)  # a split's last shard: filled rows only
             _write_json(tmp / "prompts.json", new_prompts)
             _write_json(tmp / "meta.json", [t[3] for t in pend["tables"]])
             if new_objs:
