@@ -25,7 +25,7 @@ chromium:
 install: $(STAMP)
 
 demo: install
-	$(BIN)/hoflow demo
+	$(BIN)/hoflow demo --out hoflow_demo --force
 
 test: install chromium
 	$(BIN)/python -m pytest -q

@@ -1,0 +1,57 @@
+"""``hoflow demo``: the whole job on embedded defaults (bundled model, a built-in mug)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from hoflow.commands.generate import add_sampling_args, generate_and_write
+
+EXAMPLES = """examples:
+  hoflow demo                              # writes hoflow_demo/ (motion files + index.html)
+  hoflow demo --text "pour from the bottle" --object-family bottle --num-samples 4 --force
+  hoflow demo --out /tmp/demo --force
+
+Open the printed index.html in any browser (it works offline, from file://).
+"""
+
+FAMILIES = ("mug", "bottle", "box", "cylinder", "sphere", "bowl", "torus", "capsule")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--text", default="pick up the mug", help="prompt (default: pick up the mug)")
+    p.add_argument("--object-family", choices=FAMILIES, default="mug",
+                   help="built-in procedural object (default: mug)")
+    p.add_argument("--out", default="hoflow_demo", help="output folder (default hoflow_demo)")
+    add_sampling_args(p)
+    p.set_defaults(num_samples=2)
+
+
+def builtin_object(family: str = "mug", seed: int = 0):
+    """A procedural watertight object of ``family`` as an ObjectInfo (bbox-centred, metres)."""
+    import numpy as np
+
+    from hoflow.data.sequence import ObjectInfo
+    from hoflow.data.synth.objects import make_object
+
+    o = make_object(family, np.random.default_rng([seed, 7]))
+    return ObjectInfo.from_mesh(o.name, o.vertices.astype(np.float32), o.faces, seed=seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hoflow.pipeline import Pipeline
+
+    t0 = time.perf_counter()
+    pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device, mano_dir=args.mano_dir)
+    obj = builtin_object(args.object_family, args.seed)
+    summary = generate_and_write(pipe, [(args.text, obj)], Path(args.out), args,
+                                 names=[f"demo_{obj.name}"])
+    print(f"demo: {summary['sequences']} sample(s) of '{args.text}' in "
+          f"{time.perf_counter() - t0:.1f} s (sampling {summary['seconds_per_sequence']:.2f} s "
+          f"per sequence)")
+    for f in summary["files"]:
+        print(f"  motion file: {f}")
+    if "viewer" in summary:
+        print(f"  viewer page: {Path(summary['viewer']).resolve()}")
+    return 0
