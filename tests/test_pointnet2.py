@@ -5,6 +5,7 @@ grouping == per-frame grouping, factored first layer == textbook evaluation on m
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from scipy.spatial.transform import Rotation
 from torch.utils.flop_counter import FlopCounterMode
@@ -13,6 +14,15 @@ from hoflow.config import get_vae_config
 from hoflow.models.features import point_affine, point_features
 from hoflow.models.pointnet2 import (GroupingCache, PointNet2Encoder, ball_query,
                                      compute_grouping, farthest_point_sample)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    # small ops are overhead-bound; one thread avoids contention on the shared 2-core machine
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def _fps_numpy(points: np.ndarray, npoint: int) -> list[int]:

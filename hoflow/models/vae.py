@@ -43,6 +43,24 @@ from hoflow.models.pointnet2 import PointNet2Encoder
 from hoflow.rotations import make_rigid
 
 DOWNSAMPLE_STAGES = 2   # two stride-2 stages: latent length N/4
+# Translations enter and leave the network in decimetres (x10): O(1) values next to the 6D
+# entries, so default initialisations and Adam step sizes suit both. Losses stay in metres.
+TRANSL_SCALE = 10.0
+
+
+def _translation_mask(width: int, slices: list[tuple[int, int]]) -> Tensor:
+    scale = torch.ones(width)
+    for a, b in slices:
+        scale[a:b] = TRANSL_SCALE
+    return scale
+
+
+# descriptor channels that are translations: object t (6:9); hand transl_rel + root-relative
+# object translation (96:102) and the per-joint translations (102 + 9 i + 6 : 102 + 9 i + 9)
+_OBJECT_IN_SCALE = _translation_mask(OBJECT_DIM, [(6, 9)])
+_HAND_IN_SCALE = _translation_mask(HAND_DIM, [(96, 102)] + [(108 + 9 * i, 111 + 9 * i)
+                                                            for i in range(16)])
+_HAND_OUT_SCALE = _translation_mask(HAND_TARGET_DIM, [(96, 99)])
 
 # =============================================================================================
 # Temporal blocks
@@ -206,8 +224,10 @@ class InterVAE(nn.Module):
                          object_ids: Tensor | None, per_frame_grouping: bool = False):
         f_s = self.spatial(canonical, feats.point_maps, feats.point_offsets, object_ids,
                            per_frame_grouping)
-        mu_o, lv_o = self.object_encoder(torch.cat([f_s, feats.object], dim=-1))
-        mu_h, lv_h = self.hand_encoder(torch.cat([f_s, feats.hand], dim=-1))
+        obj_in = feats.object * _OBJECT_IN_SCALE.to(f_s)
+        hand_in = feats.hand * _HAND_IN_SCALE.to(f_s)
+        mu_o, lv_o = self.object_encoder(torch.cat([f_s, obj_in], dim=-1))
+        mu_h, lv_h = self.hand_encoder(torch.cat([f_s, hand_in], dim=-1))
         return tuple(t.transpose(1, 2) for t in (mu_o, lv_o, mu_h, lv_h))
 
     def encode(self, batch: dict, per_frame_grouping: bool = False
@@ -221,9 +241,9 @@ class InterVAE(nn.Module):
         """z_o, z_h (B, N/4, Z) -> dict(object (B,N,9), hand (B,N,99)), scene frame.
 
         The hand decoder sees ``z_o`` detached: hand losses do not move the object branch."""
-        obj = self.object_decoder(z_o.transpose(1, 2))
+        obj = self.object_decoder(z_o.transpose(1, 2)) / _OBJECT_IN_SCALE.to(z_o)
         hand = self.hand_decoder(torch.cat([z_h, z_o.detach()], dim=-1).transpose(1, 2))
-        return {"object": obj, "hand": hand}
+        return {"object": obj, "hand": hand / _HAND_OUT_SCALE.to(z_h)}
 
     @staticmethod
     def reparameterize(mu: Tensor, logvar: Tensor, generator: torch.Generator | None = None
