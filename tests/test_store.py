@@ -226,6 +226,28 @@ def test_prepare_interrupted_then_resume_equals_uninterrupted(tmp_path, monkeypa
     assert _prepare(root, tmp_path / "part", "--resume") == 0  # complete: nothing to do
 
 
+@pytest.mark.parametrize("manifest", [True, False])
+def test_folder_without_splits_holds_out_objects(tmp_path, manifest):
+    seqs = _sequences()
+    root = tmp_path / "motions"
+    (root / "motions").mkdir(parents=True)
+    for i, s in enumerate(seqs):  # the layout of `hoflow data synth`
+        s.save(root / "motions" / f"{i}_{s.object.name}.npz")
+    if manifest:
+        (root / "manifest.json").write_text(json.dumps({"sequences": [
+            {"file": f"motions/{i}_{s.object.name}.npz", "object": s.object.name}
+            for i, s in enumerate(seqs)]}))
+    assert _prepare(root, tmp_path / "s") == 0
+    st = Store(tmp_path / "s")
+    objs = {sp: {st.objects.names[int(st.split(sp)[i]["object_id"])] for i in range(len(st.split(sp)))}
+            for sp in ("train", "test")}
+    assert len(objs["test"]) == 1 and not objs["test"] & objs["train"]  # unseen test objects
+    assert len(st.split("train")) + len(st.split("test")) == len(seqs)
+    assert _prepare(root, tmp_path / "all", "--held-out-objects", "0") == 0
+    assert len(Store(tmp_path / "all").split("train")) == len(seqs)
+    assert _prepare(root, tmp_path / "s", "--resume", "--held-out-objects", "0") == 2  # mismatch
+
+
 def test_overwrite_and_bad_root(tmp_path, capsys):
     root = _folder(tmp_path, _sequences()[:2])
     out = tmp_path / "store"

@@ -7,8 +7,9 @@ Sources (``--dataset``):
   loader options (e.g. ``--opt max_files=1000 --opt num_test=5000`` for GraspXL).
 * ``synthetic``: any folder of hoflow motion files (``.npz``), e.g. from ``hoflow data synth``.
   A split's files are, in this order of preference: the entries of ``manifest.json``
-  (``{"sequences": [{"path", "split"}, ...]}`` or a list of paths) whose ``split`` matches;
-  the files under ``ROOT/<split>/``; otherwise every file goes to ``train``.
+  (``{"sequences": [{"file" or "path", "split", "object"}, ...]}`` as ``hoflow data synth``
+  writes, or a list of paths) whose ``split`` matches; the files under ``ROOT/<split>/``;
+  otherwise an object-based split: ``--held-out-objects`` (10 %) of the objects are 'test'.
 
 Listable sources (synthetic folders, GraspXL, and any loader module defining ``list_items`` /
 ``load_item``) convert in parallel with ``--workers`` and resume without re-reading committed
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import hashlib
 import importlib
 import itertools
 import json
@@ -32,6 +34,8 @@ import os
 import sys
 from pathlib import Path
 from typing import Iterator
+
+import numpy as np
 
 from hoflow.errors import InputError
 
@@ -58,6 +62,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--splits", default="train,test", help="comma-separated splits (train,test)")
     p.add_argument("--workers", type=int, default=0,
                    help="parallel conversion processes for listable sources (0: none)")
+    p.add_argument("--held-out-objects", type=float, default=0.1, metavar="FRACTION",
+                   help="synthetic folders without split information: this fraction of the "
+                   "objects (stable hash of the name) forms the test split (0.1; 0: all train)")
     p.add_argument("--limit", type=int, default=None, help="at most this many source items per split")
     p.add_argument("--hands", default="right,left",
                    help="hands whose parameter columns are stored (right,left); 'right' halves "
@@ -72,31 +79,47 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------------- folder sources
-def list_motion_files(root: str | os.PathLike, split: str) -> list[Path]:
-    """The motion files of ``split`` in a folder (see the module docstring), sorted."""
+def list_motion_files(root: str | os.PathLike, split: str, held_out: float = 0.0) -> list[Path]:
+    """The motion files of ``split`` in a folder (see the module docstring), in a fixed order.
+
+    Without split information, ``held_out`` > 0 makes an object-based split: that fraction of
+    the objects (at least one when there are two or more), chosen by a stable hash of their
+    names, goes to 'test', the rest to 'train' (unseen-object evaluation, as the protocols)."""
     root = Path(root)
     man = root / "manifest.json"
+    objects = None
     if man.is_file():
         try:
             data = json.loads(man.read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise InputError(man, None, "valid JSON", got=str(e)) from None
         entries = data.get("sequences", data.get("files", [])) if isinstance(data, dict) else data
-        if not isinstance(entries, list):
-            raise InputError(man, "sequences", "a list of file names or {path, split} entries",
-                             got=type(entries).__name__)
-        items = [(e, None) if isinstance(e, str) else (e.get("path") or e.get("file"), e.get("split"))
-                 for e in entries]
-        if any(s is not None for _, s in items):
-            return [root / f for f, s in items if s == split]
-        if split == "train":
-            return [root / f for f, _ in items]
-        return []
-    if (root / split).is_dir():
+        if not isinstance(entries, list) or not all(
+                isinstance(e, str) or (isinstance(e, dict) and (e.get("path") or e.get("file")))
+                for e in entries):
+            raise InputError(man, "sequences", "a list of file names or {file|path, split, "
+                             "object} entries", got=type(entries).__name__)
+        entries = [{"file": e} if isinstance(e, str) else e for e in entries]
+        if any(e.get("split") is not None for e in entries):
+            return [root / (e.get("path") or e["file"]) for e in entries if e.get("split") == split]
+        files = [root / (e.get("path") or e["file"]) for e in entries]
+        if all(e.get("object") for e in entries):
+            objects = [str(e["object"]) for e in entries]
+    elif (root / split).is_dir():
         return sorted((root / split).rglob("*.npz"))
-    if split == "train":
-        return sorted(f for f in root.rglob("*.npz") if not f.name.startswith("."))
-    return []
+    else:
+        files = sorted(f for f in root.rglob("*.npz") if not f.name.startswith("."))
+    if held_out <= 0:
+        return files if split == "train" else []
+    if objects is None:  # read just the name member of each motion file
+        objects = []
+        for f in files:
+            with np.load(f, allow_pickle=False) as z:
+                objects.append(str(z["object_name"]))
+    names = sorted(set(objects), key=lambda n: hashlib.sha1(n.encode()).hexdigest())
+    k = min(len(names) - 1, max(1, round(held_out * len(names)))) if len(names) > 1 else 0
+    test = set(names[:k])
+    return [f for f, o in zip(files, objects) if (o in test) == (split == "test")]
 
 
 # ------------------------------------------------------------------------- item sources
@@ -143,7 +166,8 @@ def _graspxl_source(root: str, split: str, opts: dict):
 def _source(args, split: str):
     """(items, load) for listable sources, or None (use the loader's iterator)."""
     if args.dataset == "synthetic":
-        return [str(f) for f in list_motion_files(args.root, split)], _load_motion
+        files = list_motion_files(args.root, split, args.held_out_objects)
+        return [str(f) for f in files], _load_motion
     opts = _loader_opts(args.opt)
     mod = importlib.import_module(f"hoflow.data.{args.dataset}")
     if hasattr(mod, "list_items") and hasattr(mod, "load_item"):
@@ -250,13 +274,17 @@ def run(args: argparse.Namespace) -> int:
         if was and was != args.root:
             raise InputError(out / "store.json", "provenance.source_root",
                              f"{args.root} to resume this store", got=was)
+        was_opts = info.get("provenance", {}).get("options")
+        if was_opts is not None and was_opts != _options(args, splits):
+            raise InputError(out / "store.json", "provenance.options",
+                             f"{_options(args, splits)} to resume this store", got=was_opts)
         if info.get("status") == "complete":
             print(f"{out}: already complete ({_summary(info)}); nothing to resume")
             return 0
     provenance = {"source_root": args.root, "hoflow_version": __version__,
                   "command": "hoflow data prepare " + " ".join(sys.argv[3:] if sys.argv[1:3] == [
                       "data", "prepare"] else sys.argv[1:]),
-                  "options": {"splits": splits, "limit": args.limit, "opts": args.opt}}
+                  "options": _options(args, splits)}
     writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
                          force=args.force, resume=args.resume, provenance=provenance,
                          bps_fn=False if args.no_bps else None,
@@ -281,6 +309,12 @@ def run(args: argparse.Namespace) -> int:
     writer.close()
     print(f"wrote {out}: {_summary(writer.info)}")
     return 0
+
+
+def _options(args, splits: list[str]) -> dict:
+    """The options that decide which items go where (a resume must repeat them)."""
+    return {"splits": splits, "limit": args.limit, "opts": list(args.opt),
+            "held_out_objects": args.held_out_objects if args.dataset == "synthetic" else None}
 
 
 def _summary(info: dict) -> str:
