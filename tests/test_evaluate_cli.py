@@ -1,7 +1,6 @@
 """`hoflow evaluate` and hoflow.metrics.evaluate on motion files, with a primitive stand-in
 hand (an icosphere moved by ``transl``), so no dependency on the hand models."""
 
-import importlib.util
 import json
 
 import numpy as np
@@ -121,11 +120,17 @@ def test_help_documents_both_protocols(capsys):
     assert "exact" in h and "latenthoi" in h and "shell" in h and "4.5 mm" in h
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hoflow.training.evaluate_vae") is not None,
-                    reason="the VAE evaluation mode exists")
-def test_vae_mode_reserved(capsys):
+def test_vae_mode_dispatch(capsys, monkeypatch):
+    import types
+
+    import hoflow.commands.evaluate as cmd
+    monkeypatch.setattr(cmd, "_vae_module", lambda: None)
     assert main(["evaluate", "vae"]) == 2
     assert "not built yet" in capsys.readouterr().out
+    seen = {}
+    fake = types.SimpleNamespace(run=lambda args: seen.setdefault("paths", args.paths) and 0)
+    monkeypatch.setattr(cmd, "_vae_module", lambda: fake)
+    assert main(["evaluate", "vae"]) == 0 and seen["paths"] == ["vae"]
 
 
 def test_missing_hand_model_is_an_input_error():

@@ -21,7 +21,9 @@ Sign methods (``sign=``):
 ``band``: metrics only need exact distances for points that are inside or within a contact
 threshold of the surface. With ``band=b``, points that are provably outside and farther than
 ``b`` get a *lower bound* of their distance (>= b), closest point NaN and face -1. The bound comes
-from the vertex KD-tree: ``d_true >= d_nearest_vertex - longest_edge``.
+from the vertex KD-tree: ``d_true >= d_nearest_vertex - longest_edge``; for large queries
+(>= 20k points) from a coarse grid of exact signed distances built once per mesh
+(``d_true >= s_cell_centre - half_cell_diagonal``).
 """
 
 from __future__ import annotations
@@ -40,6 +42,11 @@ __all__ = ["MeshSDF", "SignedDistanceResult", "signed_distance", "contains", "to
 # Exact winding number re-check zone: fast winding number sign errors measured in deps.md are
 # below 0.3 mm from the surface, so 1 mm is a safe margin.
 _EXACT_WN_BAND = 0.001
+# Banded queries with at least this many points use a lazily built coarse SDF grid
+# (_GRID_RES cells along the longest axis, _GRID_MARGIN m around the mesh) to skip far points.
+_GRID_MIN_QUERY = 20000
+_GRID_RES = 48
+_GRID_MARGIN = 0.03
 
 
 def check_mesh(vertices, faces, source: str = "mesh", name: str = "mesh") -> tuple[np.ndarray,
@@ -136,6 +143,7 @@ class MeshSDF:
         edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=-1)
         self._max_edge = float(edges.max())
         self.bbox = np.stack([self.vertices.min(0), self.vertices.max(0)])
+        self._grid = None
 
     # -- inside test -------------------------------------------------------------------------
     def winding_number(self, points) -> np.ndarray:
@@ -182,6 +190,11 @@ class MeshSDF:
         exact = np.ones(n, dtype=bool)
         if band is None:
             cand = np.ones(n, dtype=bool)
+        elif n >= _GRID_MIN_QUERY:
+            far, bound = self._grid_cull(flat, band)
+            cand = ~far
+            dist[far] = bound[far]
+            exact[far] = False
         else:
             # Lower bound from the nearest vertex: any surface point is within max_edge of one.
             reach = band + self._max_edge
@@ -210,6 +223,32 @@ class MeshSDF:
         shape = p.shape[:-1]
         return SignedDistanceResult(dist.reshape(shape), closest.reshape(p.shape),
                                     face.reshape(shape), exact.reshape(shape))
+
+
+    # -- culling grid for large banded queries -------------------------------------------------
+    def _grid_cull(self, flat: np.ndarray, band: float) -> tuple[np.ndarray, np.ndarray]:
+        """(far mask, distance lower bound) from a coarse grid of exact signed distances at
+        cell centres: the SDF is 1-Lipschitz, so every point of a cell whose centre value s
+        has s - h*sqrt(3)/2 > band is outside and farther than the band. Built once (lazily)."""
+        if self._grid is None:
+            lo = self.bbox[0] - _GRID_MARGIN
+            size = self.bbox[1] - self.bbox[0] + 2 * _GRID_MARGIN
+            h = max(float(size.max()) / _GRID_RES, 1e-4)
+            dims = np.maximum(np.ceil(size / h).astype(int), 1)
+            axes = [lo[i] + (np.arange(dims[i]) + 0.5) * h for i in range(3)]
+            centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+            self._grid = (lo, h, dims, self.signed_distance(centres).distance)
+        lo, h, dims, values = self._grid
+        ijk = np.floor((flat - lo) / h).astype(np.int64)
+        in_grid = ((ijk >= 0) & (ijk < dims)).all(axis=1)
+        bound = np.zeros(len(flat))
+        # outside the grid box: distance to the mesh's bounding box is a lower bound
+        out = ~in_grid
+        gap = np.maximum(np.maximum(self.bbox[0] - flat[out], flat[out] - self.bbox[1]), 0)
+        bound[out] = np.linalg.norm(gap, axis=1)
+        g = ijk[in_grid]
+        bound[in_grid] = values[g[:, 0], g[:, 1], g[:, 2]] - h * np.sqrt(3) / 2
+        return bound > band, bound
 
 
 def signed_distance(points, vertices, faces, sign: str = "auto") -> np.ndarray:

@@ -17,6 +17,8 @@ vertex penetrates" alone is *not* enough: a thin object part can poke between ha
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import igl
@@ -32,6 +34,7 @@ __all__ = ["FrameMetrics", "ObjectEvaluator", "frame_metrics", "frame_metrics_po
            "ivu", "mesh_area_cm2", "evaluation_frames"]
 
 _SEPARATION_BAND_CAP = 0.02  # m; larger hand edges just mean fewer frames skip the boolean
+_VOLUME_THREADS = 4          # at most; capped by os.cpu_count()
 
 
 @dataclass
@@ -183,23 +186,36 @@ class ObjectEvaluator:
             contact = np.where(penetrating, contact, 0.0)
         vol = np.zeros(n)
         methods = ["none"] * n
-        frames = range(n)
-        if show_progress:
-            from tqdm import tqdm
-            frames = tqdm(frames, desc="volume", leave=False)
-        for i in frames:
+        todo = []  # frames whose volume must be computed
+        for i in range(n):
             if exact_vol:
                 separated = (d[i][hf] > edge[i]).any(axis=1).all()
                 if separated and not self._body_inside_hand(local[i], hf):
                     methods[i] = "skipped"
-                    continue
-                v, methods[i] = self.volume.intersection(local[i], hf, self.volume_method,
-                                                         p.volume_pitch)
-                vol[i] = v
+                else:
+                    todo.append(i)
             elif p.volume == "latenthoi_shell" and penetrating[i]:  # reference: IV only here
-                ov = self.vertices if T is None else self.vertices @ T[i, :3, :3].T + T[i, :3, 3]
-                vol[i] = latenthoi_shell_volume(ov, self.faces, hv[i], hf, p.volume_pitch)
-                methods[i] = "shell"
+                todo.append(i)
+
+        def one(i: int) -> tuple[float, str]:
+            if exact_vol:
+                return self.volume.intersection(local[i], hf, self.volume_method, p.volume_pitch)
+            ov = self.vertices if T is None else self.vertices @ T[i, :3, :3].T + T[i, :3, 3]
+            return latenthoi_shell_volume(ov, self.faces, hv[i], hf, p.volume_pitch), "shell"
+
+        bar = None
+        if show_progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(todo), desc="volume", leave=False)
+        # manifold3d releases the GIL: booleans of different frames run in parallel threads
+        workers = min(_VOLUME_THREADS, os.cpu_count() or 1) if exact_vol and len(todo) > 1 else 1
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for i, (v, how) in zip(todo, pool.map(one, todo)):
+                vol[i], methods[i] = v, how
+                if bar is not None:
+                    bar.update()
+        if bar is not None:
+            bar.close()
         return FrameMetrics(volume_cm3=vol * 1e6, depth_cm=depth_cm, contact_ratio=contact,
                             penetrating=penetrating, protocol=p.name,
                             contact_threshold=self.contact_threshold, volume_method=methods)
