@@ -90,21 +90,26 @@ def test_graspxl_refuses_code_in_pickles(tmp_path, monkeypatch):
     assert not (tmp_path / "PWNED").exists()
 
 
+@pytest.fixture(scope="module")
+def real_graspxl():
+    return list(LOADERS["graspxl"](SHARED / "graspxl_example", "all"))
+
+
 @pytest.mark.shared_data
 @shared
-def test_real_graspxl_examples_load_with_sane_values():
-    seqs = list(LOADERS["graspxl"](SHARED / "graspxl_example", "all"))
+def test_real_graspxl_examples_load_with_sane_values(real_graspxl):
+    seqs = real_graspxl
     assert len(seqs) == 132
     assert Counter(s.num_frames for s in seqs) == {155: 130, 130: 1, 180: 1}
     assert {s.fps for s in seqs} == {100.0} and len({s.object.name for s in seqs}) == 30
     for s in seqs:
-        w = s.object_world_points(s.object.vertices)
+        w = s.slice(np.array([0, s.num_frames - 1])).object_world_points(s.object.vertices)
+        wrist = s.hands["right"].transl[[0, -1]] + s.hands["right"].rest_wrist
         assert 0.495 < w[0, :, 2].min() < 0.52            # resting on the z = 0.5 support
         assert s.object_pose[-1, 2, 3] - s.object_pose[0, 2, 3] > 0.09  # lifted (success: 0.1 m)
         ext = np.ptp(s.object.vertices, 0)
         assert 0.02 < ext.max() < 0.6 and np.allclose(s.object.vertices.min(0), -s.object.vertices.max(0), atol=1e-4)
         h = s.hands["right"]
-        wrist = h.transl + h.rest_wrist
         d0 = np.linalg.norm(w[0] - wrist[0], axis=1).min()    # wrist to nearest surface vertex
         d1 = np.linalg.norm(w[-1] - wrist[-1], axis=1).min()
         assert 0.1 < d0 < 0.6 and d1 < 0.12 and d1 < d0       # approach from afar, end holding it
@@ -325,3 +330,21 @@ def test_grab_wrist_matches_smplx_with_the_personal_template(tmp_path, mano_dir)
         out = ref_model(global_orient=t(r[side]["global_orient"]), hand_pose=t(r[side]["hand_pose"]),
                         transl=t(r[side]["transl"]), betas=torch.zeros(len(r[side]["transl"]), 10))
         assert (ours - out.joints[:, 0].double()).abs().max() < 2e-5
+
+
+@pytest.mark.shared_data
+@shared
+def test_real_graspxl_hand_holds_the_object_with_the_builtin_hand(real_graspxl):
+    """The conventions (hands_mean added, transl vs rest wrist, object R v + t) put the hand
+    on the object at the end of every lift and well away from it at the start."""
+    try:
+        from hoflow.hands import load_hand
+        hand = load_hand("builtin", "right")
+    except (ImportError, InputError) as e:
+        pytest.skip(f"built-in hand unavailable: {e}")
+    for s in real_graspxl[::22]:  # the built-in hand's forward pass is slow-ish
+        ends = s.slice(np.array([0, s.num_frames - 1]))
+        v = ends.hand_vertices(hand).detach().double().numpy()
+        o = ends.object_world_points(ends.object.vertices).astype(np.float64)
+        d = [np.linalg.norm(v[i][:, None] - o[i][None], axis=-1).min() for i in (0, 1)]
+        assert d[0] > 0.05 and d[1] < 0.01, (s.metadata["source"], d)
