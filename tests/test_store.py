@@ -291,6 +291,9 @@ def test_add_array_roundtrip_and_torch_dataset(tmp_path):
     ds = StoreDataset(again, "train", fields=["latents", "valid_mask", "object_points",
                                                "object_pose", "right_hand_pose", "length"])
     assert len(pickle.dumps(ds)) < 4096  # workers reopen the memmaps instead of copying data
+    clone = pickle.loads(pickle.dumps(ds))
+    for k, v in clone[5].items():
+        torch.testing.assert_close(v, ds[5][k], rtol=0, atol=0)
     item = ds[2]
     assert item["valid_mask"].tolist() == [True] * F
     np.testing.assert_array_equal(item["object_pose"].numpy(), _pad(seqs[2].object_pose, F))

@@ -259,6 +259,11 @@ class Split:
         for k, e in store.info.get("extra", {}).get(name, {}).items():
             self.columns[k] = _Chunked([_mmap(store.path / e["path"])])
         self._meta: dict[int, list] = {}
+        for k in self._extra:
+            if len(self.columns[k]) != len(self):  # e.g. shards appended after `hoflow encode`
+                raise InputError(store.path / "store.json", f"extra.{name}.{k}",
+                                 f"{len(self)} rows (one per sequence); re-create it with "
+                                 "force=True", got=len(self.columns[k]))
 
     def __len__(self) -> int:
         return len(self.columns["length"])
