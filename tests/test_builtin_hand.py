@@ -323,3 +323,30 @@ def test_full_asset_regeneration_reproduces_file():
     with np.load(ASSET_PATH) as z:
         for k in z.files:
             np.testing.assert_allclose(new[k], z[k], atol=1e-9, err_msg=k)
+
+
+GRASPXL = "/work/shared/data/graspxl_example"
+
+
+@pytest.mark.shared_data
+@pytest.mark.skipif(not os.path.isdir(GRASPXL), reason="needs ../shared/data/graspxl_example")
+def test_graspxl_mano_params_put_the_hand_on_the_object(right):
+    """Real MANO-format data (GraspXL, pose stored minus hands_mean) drives the built-in hand
+    onto the grasped object: at the last (lifted) frame the skin touches the object and the
+    fingertips are close to its surface."""
+    import glob
+    files = sorted(glob.glob(f"{GRASPXL}/mano_dataset_1/large/*/mano_1.npy"))[:4]
+    assert files
+    for f in files:
+        d = np.load(f, allow_pickle=True).item()
+        oid = next(k for k in d if k != "right_hand")
+        hand, obj = d["right_hand"], d[oid]
+        mesh = trimesh.load(f"{GRASPXL}/object_dataset/large/{oid}/{oid}.obj", process=False)
+        R = Rotation.from_rotvec(obj["rot"][-1]).as_matrix()
+        om = trimesh.Trimesh(mesh.vertices @ R.T + obj["trans"][-1], mesh.faces, process=False)
+        out = _run(right, hand["pose"][-1:] + HANDS_MEAN, hand["rot"][-1:], hand["trans"][-1:])
+        _, d_all, _ = trimesh.proximity.closest_point(om, out.vertices[0].numpy())
+        _, d_tip, _ = trimesh.proximity.closest_point(
+            om, out.vertices[0, right.tip_vertex_ids].numpy())
+        assert d_all.min() < 0.003, (oid, d_all.min())
+        assert np.median(d_tip) < 0.02, (oid, d_tip)

@@ -232,11 +232,10 @@ def _grid(sk: dict):
 
 def _mesh_level_set(sk: dict) -> tuple[np.ndarray, np.ndarray]:
     import manifold3d
-    from scipy.interpolate import RegularGridInterpolator
 
+    # The SDF is sampled once, vectorised, on a 1 mm grid; manifold3d's per-point callback
+    # then only interpolates trilinearly (calling the full SDF per point would take minutes).
     lo, hi, vals = _grid(sk)
-    axes = [lo[i] + GRID_STEP * np.arange(vals.shape[i]) for i in range(3)]
-    interp = RegularGridInterpolator(axes, -vals, bounds_error=False, fill_value=-1.0)
     shape = np.array(vals.shape)
     neg = -vals
 
@@ -249,7 +248,6 @@ def _mesh_level_set(sk: dict) -> tuple[np.ndarray, np.ndarray]:
         c = c[0] * (1 - f[1]) + c[1] * f[1]
         return float(c[0] * (1 - f[2]) + c[1] * f[2])
 
-    del interp
     m = manifold3d.Manifold.level_set(inside, list(lo) + list(hi), LEVEL_SET_EDGE)
     mesh = m.to_mesh()
     return np.asarray(mesh.vert_properties[:, :3], float), np.asarray(mesh.tri_verts, np.int64)
