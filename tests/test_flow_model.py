@@ -180,3 +180,20 @@ def test_overfit_one_latent_sequence_reproduces_it():
                         generator=torch.Generator().manual_seed(0)).tokens
     rms = (out - target).pow(2).mean().sqrt().item()
     assert rms < 0.25, rms   # the target has unit RMS; an untrained model gives ~1.4
+
+
+def test_reference_mardm_sampler_equals_fast_sampler_on_its_schedule():
+    from hoflow.sampling.reference import mardm_counts, reference_sample_tokens
+
+    m = _tiny_model(3)
+    g = torch.Generator().manual_seed(4)
+    et, eb = torch.randn(2, 64, generator=g), torch.rand(2, 4096, generator=g)
+    noise = torch.randn(2, 8, 128, generator=g)
+    orders = torch.stack([torch.randperm(8, generator=g) for _ in range(2)])
+    ref = reference_sample_tokens(m, et, eb, iterations=4, solver="euler", steps=5,
+                                  noise=noise, orders=orders)
+    fast = sample_tokens(m, et, eb, iterations=4, solver="euler", steps=5, noise=noise,
+                         orders=orders, counts=mardm_counts(8, 4))
+    torch.testing.assert_close(ref.tokens, fast.tokens, atol=5e-5, rtol=1e-4)
+    assert mardm_counts(40, 18)[:3] == [40, 40, 39] and sum(mardm_counts(40, 18)) == 453
+    assert ref.head_rows > 2 * fast.head_rows and ref.backbone_passes == 8

@@ -40,7 +40,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
                   generator: torch.Generator | None = None, noise: Tensor | None = None,
                   orders: Tensor | None = None, finalised_only: bool = True,
                   cfg_schedule: str = "constant", num_tokens: int | None = None,
-                  progress=None) -> SampleOutput:
+                  progress=None, counts: list[int] | None = None) -> SampleOutput:
     """Generate token sequences for B conditions.
 
     Args:
@@ -51,6 +51,8 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         generator: CPU generator for noise and orders (seeded per call for reproducibility).
         noise: optional (B, L, D) initial noise per position; orders: optional (B, L).
         progress: optional ``callable(done_iterations, total)`` (e.g. a tqdm update).
+        counts: optional schedule override, masked counts [L, ..., 0] (e.g. MARDM's, to
+            compare with :mod:`hoflow.sampling.reference` on equal terms).
     """
     cfgm = model.cfg
     B = e_text.shape[0]
@@ -74,7 +76,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
     # The constant part of the condition is computed once, not per iteration.
     c = model.cond(e_text_in, e_bps_in, drop)
 
-    counts = mask_counts(L, iterations)
+    counts = mask_counts(L, iterations) if counts is None else list(counts)
     weights = guidance_weights(counts, cfg, cfg_schedule)
     tokens = torch.zeros(B, L, D, device=dev, dtype=dtype)
     ranks = torch.empty_like(orders)
@@ -82,6 +84,8 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
     head_rows = 0
     for it in range(len(counts) - 1):
         n_cur, n_next = counts[it], counts[it + 1]
+        if n_cur == n_next:       # a wasted iteration of another schedule: nothing finalised
+            continue
         masked = ranks < n_cur                                         # (B, L)
         tok_in = torch.cat([tokens, tokens]) if use_cfg else tokens
         m_in = torch.cat([masked, masked]) if use_cfg else masked
