@@ -150,3 +150,33 @@ def test_builtin_right_pose_mirrors_to_builtin_left():
     torch.testing.assert_close(out_l.vertices, mirror_points(out_r.vertices), atol=1e-5, rtol=0)
     torch.testing.assert_close(out_l.joints, mirror_points(out_r.joints), atol=1e-5, rtol=0)
     torch.testing.assert_close(out_l.keypoints, mirror_points(out_r.keypoints), atol=1e-5, rtol=0)
+
+
+def test_hoflow_mano_mirrors_with_the_left_shapedirs_fix(tmp_path):
+    """Like the released files, the left model gets the *right* shapedirs; hoflow's MANO with
+    fix_left_shapedirs=True then mirrors exactly with betas, and without the fix it does not."""
+    import pickle
+
+    from fixtures.mano_fixture import fake_mano_arrays
+
+    from hoflow.hands.mano import MANO
+
+    right = fake_mano_arrays("right", seed=4)
+    left = _mirrored_mano_arrays(right)
+    left["shapedirs"] = right["shapedirs"].copy()            # the vchoutas/smplx#48 quirk
+    for name, data in (("MANO_RIGHT.pkl", right), ("MANO_LEFT.pkl", left)):
+        with open(tmp_path / name, "wb") as fh:
+            pickle.dump(data, fh, protocol=2)
+    kw = dict(flat_hand_mean=True, dtype=torch.float64)
+    mano_r = MANO.from_pickle(tmp_path / "MANO_RIGHT.pkl", **kw)
+    g = torch.Generator().manual_seed(2)
+    go, hp = torch.randn(3, 3, generator=g, dtype=torch.float64), 0.5 * torch.randn(3, 45, generator=g, dtype=torch.float64)
+    tr, betas = 0.1 * torch.randn(3, 3, generator=g, dtype=torch.float64), torch.randn(3, 10, generator=g, dtype=torch.float64)
+    out_r = mano_r(go, hp, tr, betas)
+    go_l, hp_l, tr_l = mirror_hand_params(go, hp, tr)
+    fixed = MANO.from_pickle(tmp_path / "MANO_LEFT.pkl", fix_left_shapedirs=True, **kw)(
+        go_l, hp_l, tr_l, betas)
+    torch.testing.assert_close(fixed.vertices, mirror_points(out_r.vertices), atol=1e-9, rtol=0)
+    torch.testing.assert_close(fixed.joints, mirror_points(out_r.joints), atol=1e-9, rtol=0)
+    unfixed = MANO.from_pickle(tmp_path / "MANO_LEFT.pkl", **kw)(go_l, hp_l, tr_l, betas)
+    assert (unfixed.vertices - mirror_points(out_r.vertices)).abs().max() > 1e-3
