@@ -51,7 +51,7 @@ TIP_ORDER = ("thumb", "index", "middle", "ring", "pinky")
 THUMB_CMC = (0.024, 0.024, -0.012)
 THUMB_ANGLE_DEG, THUMB_PITCH_DEG = 50.0, 12.0
 THUMB_LENGTHS = (0.041, 0.032, 0.0285)
-THUMB_RADII = (0.0135, 0.0120, 0.0111, 0.0098)
+THUMB_RADII = (0.0140, 0.0125, 0.0115, 0.0101)
 # The thumb pad faces between the palm (-y) and the fingers; flexion turns the thumb toward
 # this direction, so a fist brings the thumb pad onto the index / middle fingers.
 THUMB_PAD_MIX = 0.5  # 0 = pure palmar flexion, 1 = within the palm plane (toward the fingers)
@@ -199,12 +199,12 @@ def hand_sdf(p: np.ndarray, sk: dict | None = None) -> np.ndarray:
             # Thenar eminence: the muscle pad between the thumb metacarpal and the palm.
             cmc, mcp = j[13], j[14]
             centre_a = cmc + np.array([-0.008, -0.004, -0.006])
-            centre_b = 0.55 * cmc + 0.45 * mcp + np.array([-0.012, -0.005, -0.010])
-            f = _smin(f, _round_cone(p, centre_a, centre_b, 0.0145, 0.0125), 0.010)
+            centre_b = 0.3 * cmc + 0.7 * mcp + np.array([-0.010, -0.005, -0.009])
+            f = _smin(f, _round_cone(p, centre_a, centre_b, 0.0150, 0.0120), 0.012)
             # First web space: skin from the index knuckle to the thumb's proximal phalanx.
             web_a = j[1] + np.array([0.014, -0.006, 0.002])
-            web_b = j[14] + 0.3 * (end[14] - j[14]) + np.array([0.0, -0.001, -0.003])
-            f = _smin(f, _round_cone(p, web_a, web_b, 0.0055, 0.0065), 0.010)
+            web_b = j[14] + 0.4 * (end[14] - j[14]) + np.array([0.0, -0.001, -0.003])
+            f = _smin(f, _round_cone(p, web_a, web_b, 0.0060, 0.0072), 0.010)
             parts.append(_smin(palm, f, 0.014))
         else:
             parts.append(_smin(palm, f, 0.006))
