@@ -128,3 +128,19 @@ def test_bad_input():
         MeshSDF(np.zeros((0, 3)), np.zeros((0, 3), int))
     with pytest.raises(InputError, match="indices"):
         MeshSDF(m.vertices, m.faces + 100)
+
+
+def test_large_banded_query_uses_culling_grid_correctly():
+    # >= 20k points takes the coarse-grid culling path; compare with exact distances.
+    m = trimesh.creation.torus(major_radius=0.05, minor_radius=0.015)
+    pts = np.random.default_rng(4).uniform(-0.09, 0.09, (30000, 3))
+    sdf = MeshSDF(m.vertices, m.faces)
+    full = sdf.signed_distance(pts).distance
+    r = sdf.signed_distance(pts, band=0.004)
+    assert sdf._grid is not None
+    assert (r.exact | (full > 0.004)).all()            # inside / within the band: exact
+    np.testing.assert_allclose(r.distance[r.exact], full[r.exact], atol=1e-12)
+    assert (r.distance[~r.exact] <= full[~r.exact] + 1e-12).all()
+    assert (~r.exact).mean() > 0.5
+    # and the torus hole is outside (a sign the bounding box alone would get wrong)
+    assert sdf.signed_distance(np.zeros((1, 3))).distance[0] == pytest.approx(0.035, abs=2e-3)

@@ -164,15 +164,13 @@ class ObjectEvaluator:
             T, local = None, hv
         p = self.protocol
         exact_vol = p.volume == "exact"
-        edge = None
         band = self.contact_threshold
         if exact_vol:
             require_watertight_hand(hf)
-            # Per-(face, corner) longest incident edge, for the separation certificate.
-            e = np.stack([np.linalg.norm(local[:, hf[:, (k + 1) % 3]] - local[:, hf[:, k]],
-                                         axis=-1) for k in range(3)], axis=-1)  # k -> k+1
-            edge = np.maximum(e, np.roll(e, 1, axis=2))               # (N,F,3)
-            band = max(band, min(float(edge.max()), _SEPARATION_BAND_CAP))
+            # The band only sets how many distances are exact (any band is correct); frame 0's
+            # longest edge (+10 % for skinning stretch) lets most separated frames certify.
+            e0 = np.linalg.norm(local[0, hf] - np.roll(local[0, hf], 1, axis=1), axis=-1)
+            band = max(band, min(1.1 * float(e0.max()), _SEPARATION_BAND_CAP))
         res = self.sdf.signed_distance(local, band=band)
         d = res.distance                                              # (N,V)
         pen_v = d < 0
@@ -187,15 +185,18 @@ class ObjectEvaluator:
         vol = np.zeros(n)
         methods = ["none"] * n
         todo = []  # frames whose volume must be computed
-        for i in range(n):
-            if exact_vol:
-                separated = (d[i][hf] > edge[i]).any(axis=1).all()
-                if separated and not self._body_inside_hand(local[i], hf):
+        if exact_vol:
+            separated = np.zeros(n, dtype=bool)
+            free = np.flatnonzero(~penetrating)   # penetrating frames need the boolean anyway
+            if len(free):
+                separated[free] = self._separated(local[free], d[free], hf)
+            for i in range(n):
+                if separated[i] and not self._body_inside_hand(local[i], hf):
                     methods[i] = "skipped"
                 else:
                     todo.append(i)
-            elif p.volume == "latenthoi_shell" and penetrating[i]:  # reference: IV only here
-                todo.append(i)
+        elif p.volume == "latenthoi_shell":   # reference: IV only on penetrating frames
+            todo = [int(i) for i in np.flatnonzero(penetrating)]
 
         def one(i: int) -> tuple[float, str]:
             if exact_vol:
@@ -219,6 +220,19 @@ class ObjectEvaluator:
         return FrameMetrics(volume_cm3=vol * 1e6, depth_cm=depth_cm, contact_ratio=contact,
                             penetrating=penetrating, protocol=p.name,
                             contact_threshold=self.contact_threshold, volume_method=methods)
+
+    @staticmethod
+    def _separated(local: np.ndarray, d: np.ndarray, hf: np.ndarray) -> np.ndarray:
+        """(K,V,3) hand vertices, (K,V) signed-distance lower bounds -> (K,) bool: every hand
+        triangle has a corner whose distance exceeds its longest incident edge in that
+        triangle, so (1-Lipschitz SDF) the whole hand surface is outside the object."""
+        out = np.empty(len(local), dtype=bool)
+        for i in range(len(local)):  # per frame: keeps the (F,3,3) temporaries small
+            t = local[i][hf]
+            e = np.linalg.norm(t - np.roll(t, -1, axis=1), axis=-1)  # edge k: corner k -> k+1
+            longest = np.maximum(e, np.roll(e, 1, axis=1))           # per corner
+            out[i] = (d[i][hf] > longest).any(axis=1).all()
+        return out
 
     def _body_inside_hand(self, hand_local: np.ndarray, hf: np.ndarray) -> bool:
         lo, hi = hand_local.min(0), hand_local.max(0)

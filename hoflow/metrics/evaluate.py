@@ -3,7 +3,7 @@ per-dataset tables, SD grouped by prompt, and a JSON report with every metric, i
 the protocol.
 
 Per sequence (one row): for each present hand ``r`` / ``l``: IV (cm^3), ID (cm), CR (fraction),
-hand area M (cm^2, mean posed open-hand area); both-hand means IV / ID / CR (mean over the
+hand area M (cm^2, mean posed open-hand area over <= 16 evaluated frames); both-hand means IV / ID / CR (mean over the
 hands present); IVU (cm, pooled formula); Phy (fraction); Phy_moving (exact protocol only).
 Hand vertices come from ``HandModel`` forward passes on the sequence's MANO parameters; the
 exact protocol uses ``hand.sealed_faces()``, latenthoi the plain ``hand.faces`` (as the
@@ -126,7 +126,9 @@ class SequenceEvaluator:
             faces = model.sealed_faces().cpu().numpy() if p.volume == "exact" else faces_open
             fm = ev.evaluate(verts[idx], faces, poses)
             red = reduce_hand(fm, p)
-            red["M"] = float(mesh_area_cm2(verts[idx], faces_open).mean())
+            # hand area barely changes with pose: mean over <= 16 evenly spaced frames
+            area_frames = idx[np.unique(np.linspace(0, len(idx) - 1, 16).round().astype(int))]
+            red["M"] = float(mesh_area_cm2(verts[area_frames], faces_open).mean())
             s = _SIDE[side]
             for k, v in red.items():
                 row[f"{k}_{s}"] = v

@@ -57,7 +57,7 @@ class Protocol:
     contact_threshold: float        # default CR threshold
     signed_contact: bool            # CR: signed d <= thr (True) or unsigned d < thr (False)
     gate_contact: bool              # CR forced to 0 on frames with no penetrating vertex
-    volume: str                     # 'exact' or 'latenthoi_shell'
+    volume: str                     # 'exact', 'latenthoi_shell' or 'none' (skip IV)
     volume_pitch: float             # voxel pitch: fallback (exact) or reference (latenthoi)
     num_frames: int | None          # frames evaluated per sequence (None = all)
     decimate_faces: int | None      # object decimation target (None = as given)
