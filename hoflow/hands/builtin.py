@@ -69,7 +69,7 @@ SHAPE_STEP = 0.05                            # relative size change per unit of 
 # A relaxed fist in local (twist, abduction, flexion) radians per joint (MANO order 1..15),
 # inside ``local_ranges``: used by :meth:`BuiltinHand.flexion_pose` (amount=1).
 _FIST_FINGER = ((0.0, 0.0, 1.35), (0.0, 0.0, 1.55), (0.0, 0.0, 1.0))
-_FIST_THUMB = ((-0.05, 0.08, 0.0), (-0.05, -0.1, 0.85), (-0.05, -0.15, 0.8))
+_FIST_THUMB = ((0.1, 0.0, 0.7), (0.05, 0.0, 0.35), (0.1, -0.15, 1.0))
 FIST_LOCAL = np.array(list(_FIST_FINGER) * 4 + list(_FIST_THUMB))   # (15,3)
 
 
