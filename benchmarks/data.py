@@ -126,15 +126,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="benchmarks/results/data.md")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     with tempfile.TemporaryDirectory() as d:
         rows = bench(args.num_seqs, args.frames, Path(d))
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     base = dict(rows)["motion files: Sequence.load + pad, random order"]
     lines = [f"# Data loading: store vs motion files\n",
              f"{args.num_seqs} GraspXL-like sequences (155 frames padded to {args.frames}, one "
              f"right hand, ~2.5k-vertex objects, 10 sequences per object); warm page cache; "
              f"{platform.processor() or platform.machine()}, "
-             f"{torch.get_num_threads()} torch thread(s). Command: `python -m benchmarks.data "
-             f"--num-seqs {args.num_seqs} --frames {args.frames}`.\n",
+             f"{os.cpu_count()} CPU(s), 1-minute load average {load0:.1f} at start / "
+             f"{load1:.1f} at end (other jobs share the machine: compare rows within one run). "
+             f"Command: `python -m benchmarks.data --num-seqs {args.num_seqs} --frames "
+             f"{args.frames}`.\n",
              "| path | items/s | vs motion files |", "|---|---:|---:|"]
     for name, r in rows:
         lines.append(f"| {name} | {r:,.0f} | {'' if name.startswith('prepare') else f'{r / base:.1f}x'} |")
