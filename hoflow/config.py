@@ -125,6 +125,10 @@ class VAELossConfig:
     w_obj_rot: float = 1.0     # L1 on the object 6D rotation
     w_obj_trans: float = 1.0   # L1 on the object translation relative to frame 0 (m)
     beta_kl: float = 1e-4      # weight of KL_h + KL_o
+    # L_mesh on every k-th frame only (1 = all frames, the paper). The hand model's forward
+    # pass dominates a small model's step on a CPU; neighbouring frames are nearly identical
+    # and L_pose / L_trans still cover every frame.
+    mesh_frame_stride: int = 1
 
 
 @dataclass(frozen=True)
@@ -195,7 +199,8 @@ def _vae_small() -> VAEConfig:
         pointnet=PointNetConfig(sa_npoints=(32, 16, 8), sa_radii=(0.3, 0.6, 1.0),
                                 sa_nsamples=(16, 8, 8), sa_mlps=((32, 32), (64, 64), (128, 128)),
                                 global_mlp=(128, 256), cache_size=4096),
-        branch_dim=128, hidden_dim=128, res_depth=2, latent_dim=32)
+        branch_dim=128, hidden_dim=128, res_depth=2, latent_dim=32,
+        loss=VAELossConfig(mesh_frame_stride=4))
 
 
 def _vae_paper() -> VAEConfig:

@@ -183,3 +183,17 @@ def test_joint_frame_channels_invariant_to_global_rigid_motion(hand):
     np.testing.assert_allclose(f2.hand[..., 102:].numpy(), f1.hand[..., 102:].numpy(), atol=1e-9)
     # the world-frame block does change (the test would be vacuous otherwise)
     assert (x2[..., 3:6] - x1[..., 3:6]).abs().max() > 1e-2
+
+
+@pytest.mark.parametrize("mode", ["translation", "full"])
+def test_kept_vertices_are_the_mesh_loss_target(hand, mode):
+    """vertices_rel == the hand model run on the scene-frame parameters with transl_rel (what
+    the mesh loss runs on the decoded parameters)."""
+    s = _sequence(np.random.default_rng(7))
+    f = F.compute_features(hand, s["object_pose"], s["canonical"], s["global_orient"],
+                           s["hand_pose"], s["transl"], s["betas"], mode=mode)
+    flat = lambda x: x.reshape(B * N, -1)  # noqa: E731
+    want = hand(flat(f.global_orient), flat(s["hand_pose"]), flat(f.transl_rel),
+                flat(s["betas"][:, None].expand(B, N, 10))).vertices
+    np.testing.assert_allclose(f.vertices_rel.reshape(B * N, -1, 3).numpy(), want.numpy(),
+                               atol=1e-9)

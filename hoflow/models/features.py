@@ -210,6 +210,7 @@ class InteractionFeatures:
     transl_rel: Tensor      # (B,N,3)
     scene: Tensor           # (B,4,4) world -> scene transform A
     rest_wrist: Tensor      # (B,3) J0 for the sequence's betas
+    vertices_rel: Tensor | None = None  # (B,N,V,3) hand vertices minus object translation
 
 
 def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tensor,
@@ -221,6 +222,9 @@ def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tens
     Args: hand_model: a right :class:`HandModel` (left hands are mirrored to right ones
     before this, as in the paper); object_pose (B,N,4,4) world-from-object; canonical (B,P,3);
     global_orient (B,N,3), hand_pose (B,N,45), transl (B,N,3) MANO parameters; betas (B,10).
+
+    The ground-truth hand vertices of this pass are kept (``vertices_rel``, in the frame the
+    mesh loss uses) so the loss does not run the hand model on the targets a second time.
     """
     B, N = object_pose.shape[:2]
     A = scene_transform(object_pose, mode)
@@ -235,6 +239,9 @@ def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tens
     else:
         go, tr = transform_hand_params(A, global_orient, transl, rest_wrist)
     transl_rel = tr - pose[..., :3, 3]
+    V = out.vertices.shape[1]
+    verts = out.vertices.reshape(B, N, V, 3) @ A[:, None, :3, :3].transpose(-1, -2)
+    verts_rel = verts + (A[:, None, None, :3, 3] - pose[:, :, None, :3, 3])
     M, c = point_affine(pose, joints_T)
     return InteractionFeatures(
         point_maps=M, point_offsets=c,
@@ -242,4 +249,4 @@ def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tens
         hand=hand_descriptor(go, hand_pose, transl_rel, pose, joints_T),
         hand_target=hand_target(go, hand_pose, transl_rel),
         object_pose=pose, global_orient=go, transl_rel=transl_rel, scene=A,
-        rest_wrist=rest_wrist)
+        rest_wrist=rest_wrist, vertices_rel=verts_rel)

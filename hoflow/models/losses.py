@@ -7,8 +7,9 @@ Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e
 
 * Every L1 is a mean absolute error over VALID frames (padded frames are excluded) and over
   the term's channels: 6D entries for rotations, metres for translations and vertices.
-* ``L_mesh`` runs both the decoded and the ground-truth MANO parameters through the
-  HandModel with translation ``transl_rel`` (hand minus object translation). Using the
+* ``L_mesh`` compares the HandModel mesh of the decoded parameters with the ground-truth
+  mesh, both with translation ``transl_rel`` (hand minus object translation), on valid
+  frames (every ``mesh_frame_stride``-th one; all frames by default). Using the
   decoded object translation instead would let hand-mesh gradients reach the object branch,
   which the paper's stop-gradient on z_o is meant to prevent.
 * KL per latent element ``0.5 (mu^2 + sigma^2 - 1 - log sigma^2)``, averaged over latent
@@ -91,18 +92,24 @@ def vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VAE
     obj_rot = masked_l1(out.object[..., :6], feats.object[..., :6], valid)
     obj_trans = masked_l1(out.object[..., 6:9], feats.object[..., 6:9], valid)
 
-    if cfg.w_mesh > 0 and bool(valid.any()):
-        B, N = valid.shape
-        sel = valid.reshape(-1)
+    B, N = valid.shape
+    mesh_frames = valid.clone()
+    if cfg.mesh_frame_stride > 1:
+        mesh_frames[:, torch.arange(N, device=valid.device) % cfg.mesh_frame_stride != 0] = False
+    if cfg.w_mesh > 0 and bool(mesh_frames.any()):
+        sel = mesh_frames.reshape(-1)
         pred = hand_from_target(out.hand.reshape(B * N, -1)[sel])
         betas = None if out.betas is None else out.betas[:, None].expand(B, N, -1).reshape(
             B * N, -1)[sel]
         v_pred = hand_vertices(hand_model, pred["global_orient"], pred["hand_pose"],
                                pred["transl_rel"], betas)
-        with torch.no_grad():
-            tgt = hand_from_target(tgt_h.reshape(B * N, -1)[sel])
-            v_true = hand_vertices(hand_model, tgt["global_orient"], tgt["hand_pose"],
-                                   tgt["transl_rel"], betas)
+        if feats.vertices_rel is not None:   # computed by the features pass already
+            v_true = feats.vertices_rel.reshape(B * N, *feats.vertices_rel.shape[2:])[sel]
+        else:
+            with torch.no_grad():
+                tgt = hand_from_target(tgt_h.reshape(B * N, -1)[sel])
+                v_true = hand_vertices(hand_model, tgt["global_orient"], tgt["hand_pose"],
+                                       tgt["transl_rel"], betas)
         mesh = (v_pred - v_true).abs().mean()
     else:
         mesh = out.hand.new_zeros(())
