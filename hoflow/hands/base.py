@@ -70,6 +70,17 @@ class HandModel(nn.Module):
                 betas: Tensor | None = None) -> HandOutput:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def kinematics(self, global_orient: Tensor, hand_pose: Tensor, transl: Tensor | None = None,
+                   betas: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Joints only: ``(joints (B,16,3), joint_transforms (B,16,4,4))``, no skinning.
+
+        Equal to the same fields of :meth:`forward`; implementations override it with a
+        path that skips the (V-sized) skinning, which dominates the cost for large batches
+        (the VAE's features need joint frames for every frame of every sequence).
+        """
+        out = self.forward(global_orient, hand_pose, transl, betas)
+        return out.joints, out.joint_transforms
+
     def sealed_faces(self) -> Tensor:
         """Faces of a closed (watertight) surface over the same vertices, for volume metrics.
 

@@ -38,7 +38,7 @@ from torch import Tensor
 
 from hoflow.errors import InputError
 from hoflow.hands.base import MANO_PARENTS, HandModel, HandOutput
-from hoflow.hands.lbs import lbs, pose_feature, translate_transforms
+from hoflow.hands.lbs import forward_kinematics, lbs, pose_feature, translate_transforms
 from hoflow.hands.mano_pickle import load_mano_data
 from hoflow.rotations import axis_angle_to_matrix
 
@@ -305,6 +305,27 @@ class MANO(HandModel):
         keypoints = self.keypoints_from(joints, vertices, self.tip_vertex_ids)
         return HandOutput(vertices=vertices, joints=joints, keypoints=keypoints,
                           joint_transforms=joint_transforms)
+
+    def kinematics(self, global_orient: Tensor, hand_pose: Tensor, transl: Tensor | None = None,
+                   betas: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """(joints (B,16,3), joint_transforms (B,16,4,4)) without skinning the 778 vertices.
+
+        The shaped rest joints are regressed linearly: ``J = R v_template + (R S) betas``
+        (R the joint regressor, S the shape blend shapes), identical to :meth:`forward`."""
+        batch = global_orient.shape[0]
+        dtype = self.v_template.dtype
+        pose = torch.cat([global_orient.to(dtype)[:, None], self.absolute_hand_pose(
+            hand_pose.to(dtype))], dim=1)
+        rot_mats = axis_angle_to_matrix(pose)
+        rest = (self.J_regressor @ self.v_template).expand(batch, -1, -1)
+        if betas is not None:
+            k = betas.shape[1]
+            rest = rest + torch.einsum("jv,vcl,bl->bjc", self.J_regressor,
+                                       self.shapedirs[..., :k], betas.to(dtype))
+        world_from_joint, _ = forward_kinematics(rot_mats, rest, MANO_PARENTS)
+        if transl is not None:
+            world_from_joint = translate_transforms(world_from_joint, transl.to(dtype))
+        return world_from_joint[..., :3, 3], world_from_joint
 
     # -------------------------------------------------------------------------- surfaces
     def sealed_faces(self) -> Tensor:
