@@ -431,3 +431,37 @@ def test_dataset_fixtures_round_trip_through_the_store(dataset, tmp_path, monkey
     if dataset == "graspxl":  # a skipped file (non-zero angle) advances the resume position
         ends = [s["source_end"] for s in store.info["shards"] if s["split"] == "train"]
         assert ends == [2, 3]  # train item 0 (2nd file of object 0) is the skipped one
+
+
+def test_hard_kill_mid_shard_leaves_only_complete_shards(tmp_path):
+    """SIGKILL (no cleanup code runs) while the 2nd shard is half written, then --resume."""
+    import subprocess
+    import sys
+    seqs = _sequences()
+    root = _folder(tmp_path, seqs)
+    assert _prepare(root, tmp_path / "full") == 0
+    args = ["data", "prepare", "--dataset", "synthetic", "--root", str(root), "--out",
+            str(tmp_path / "killed"), "--frames", str(F), "--shard-size", "2", "--no-bps"]
+    script = f"""
+import os, signal
+import hoflow.data.store_writer as w
+real, calls = w._write_json, []
+def dying(path, obj):
+    calls.append(path)
+    if len(calls) == 5:  # shard 0 took 3 (prompts, meta, objects); shard 1: meta.json
+        os.kill(os.getpid(), signal.SIGKILL)
+    real(path, obj)
+w._write_json = dying
+from hoflow.cli import main
+main({args!r})
+"""
+    r = subprocess.run([sys.executable, "-c", script], cwd=Path(__file__).resolve().parents[1],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == -9, r.stderr
+    split_dir = tmp_path / "killed" / "splits" / "train"
+    assert any(p.name.startswith(".tmp-shard-00001") for p in split_dir.iterdir())
+    st = Store(tmp_path / "killed")  # readers see the committed shard only
+    assert len(st.split("train")) == 2 and [s["count"] for s in st.info["shards"]] == [2]
+    assert _prepare(root, tmp_path / "killed", "--resume") == 0
+    assert not any(p.name.startswith(".tmp-") for p in split_dir.iterdir())
+    _assert_same_store(tmp_path / "full", tmp_path / "killed")

@@ -452,6 +452,13 @@ def describe_store(path: str | os.PathLike) -> str:
     return "\n".join(lines)
 
 
-# The writer lives in its own module (hoflow.data.store_writer); re-exported for one import path.
-from hoflow.data.store_writer import (ObjectEntry, StoreWriter,  # noqa: E402
-                                      record_from_sequence)
+# The writer lives in hoflow.data.store_writer; re-exported lazily (PEP 562) so that either
+# module can be imported first without a circular import.
+_WRITER_NAMES = ("ObjectEntry", "StoreWriter", "record_from_sequence")
+
+
+def __getattr__(name: str):
+    if name in _WRITER_NAMES:
+        from hoflow.data import store_writer
+        return getattr(store_writer, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
