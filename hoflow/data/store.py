@@ -55,6 +55,25 @@ not listed in store.json (temp folders, a shard renamed just before a crash) is 
 readers and deleted by ``--resume``, which continues from the last committed shard. Object and
 prompt ids are assigned in order of first appearance, so a resumed run reproduces an
 uninterrupted one exactly, given a loader that yields sequences in a deterministic order.
+Writing: :class:`hoflow.data.store_writer.StoreWriter` (re-exported here).
+
+Size: one sequence is 73,386 bytes at F = 160 with both hands, 40,546 with ``--hands right``
+(GraspXL's 5M right-hand sequences: ~200 GB, plus ~28 kB per object for points and BPS).
+Each open shard holds one memory map (a file descriptor); :class:`Store` raises the soft
+open-file limit when a store needs more than it allows.
+
+Reading::
+
+    store = Store("data/store")
+    sp = store.split("train")          # Split: len(sp), sp.fields
+    item = sp[0]                       # dict of zero-copy views, e.g. item["right_hand_pose"] (F,45)
+    batch = sp.batch([3, 1, 4])        # dict of (B, ...) copies, one gather per shard and field
+    seq = sp.sequence(0)               # the hoflow.data.Sequence (first `length` frames)
+    store.objects.points.take(batch["object_id"])   # (B,1024,3); .bps likewise (B,4096)
+    store.prompts[int(item["prompt_id"])]
+    store.add_array("train", "tokens", tokens)      # (len(sp), ...), then sp[i]["tokens"]
+
+For torch: :class:`hoflow.data.torch_dataset.StoreDataset` and ``DistributedShardSampler``.
 """
 
 from __future__ import annotations

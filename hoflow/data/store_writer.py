@@ -104,11 +104,21 @@ def _sample_points(obj: ObjectEntry, n: int) -> np.ndarray:
 class StoreWriter:
     """Append sequences (as records, see :func:`record_from_sequence`) into a store.
 
-    ``add(split, record)`` buffers; every ``shard_size`` sequences of a split become one
-    committed shard. ``close()`` commits the remainders and marks the store complete.
+    ``add(split, record)`` writes the record's padded rows into the split's pending shard
+    (a temp memmap); every ``shard_size`` sequences of a split become one committed shard.
+    ``close()`` commits the remainders and marks the store complete; ``abort()`` drops the
+    pending shards (call it on errors; a crash leaves only invisible temp folders).
     ``bps_fn(points (1024,3)) -> (D,)`` defaults to :func:`hoflow.geometry.bps.bps_encode`
-    (``False`` or unavailable: no BPS column). ``committed(split)`` says how many sequences
-    of a split a resumed writer already holds, so the caller can skip them.
+    (``False`` or unavailable: no BPS column). A resumed writer (``resume=True``) keeps the
+    committed shards: ``committed(split)`` counts their sequences and
+    ``resume_position(split)`` says how many source items they consumed (where to continue).
+
+    Example::
+
+        w = StoreWriter("data/store", dataset="synthetic", frames=160, shard_size=16384)
+        for seq in sequences:
+            w.add("train", record_from_sequence(seq))
+        w.close()
     """
 
     def __init__(self, path: str | os.PathLike, *, dataset: str, frames: int = 160,
