@@ -82,27 +82,43 @@ def _qmul(a: Tensor, b: Tensor) -> Tensor:
                        dim=-1)
 
 
-def dual_quaternion_skinning(vertices: Tensor, weights: Tensor, skin_transforms: Tensor) -> Tensor:
+def _cross(a: Tensor, b: Tensor) -> Tensor:
+    return torch.cross(a, b, dim=-1)
+
+
+def dual_quaternion_skinning(vertices: Tensor, weights: Tensor, skin_transforms: Tensor,
+                             parents: tuple[int, ...] = MANO_PARENTS) -> Tensor:
     """Dual-quaternion skinning (Kavan et al. 2007): (B,V,3) rest vertices, (V,J) weights,
     (B,J,4,4) rigid skin transforms -> (B,V,3). Unlike linear blending it does not collapse
     the skin at strongly bent joints (a linear blend of two rotations shrinks toward the
     joint axis: to cos(45 deg) = 0.71 of the radius at a 90 deg bend).
+
+    ``parents`` (J,) orders the antipodality fix: each joint's quaternion is flipped into its
+    parent's hemisphere, so neighbouring joints (which share vertices) blend the short way
+    round; relative joint rotations of a hand never reach 180 deg.
     """
     q = matrix_to_quaternion(skin_transforms[..., :3, :3])                 # (B,J,4) wxyz
     t = skin_transforms[..., :3, 3]
+    signs = [torch.ones_like(q[:, 0, :1])]
+    for j in range(1, q.shape[1]):
+        p = parents[j] if j < len(parents) else 0
+        dot = (q[:, j] * q[:, p]).sum(-1, keepdim=True) * signs[p]
+        signs.append(torch.where(dot < 0, -torch.ones_like(dot), torch.ones_like(dot)))
+    q = q * torch.stack(signs, 1)
     qd = 0.5 * _qmul(torch.cat([torch.zeros_like(t[..., :1]), t], -1), q)  # dual parts
-    # Antipodality: flip each joint's quaternion into the hemisphere of the vertex's
-    # dominant joint so the blend takes the short way round.
-    pivot = q[:, weights.argmax(1)]                                        # (B,V,4)
-    sign = torch.sign(torch.einsum("bvc,bjc->bvj", pivot, q))
-    sign = torch.where(sign == 0, torch.ones_like(sign), sign)
-    ws = weights[None] * sign                                              # (B,V,J)
-    br, bd = ws @ q, ws @ qd                                               # (B,V,4)
+    blended = torch.matmul(weights, torch.cat([q, qd], -1))                # (B,V,8)
+    br, bd = blended[..., :4], blended[..., 4:]
     norm = br.norm(dim=-1, keepdim=True)
     br, bd = br / norm, bd / norm
-    conj = br * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=br.dtype, device=br.device)
-    trans = 2.0 * _qmul(bd, conj)[..., 1:]
-    return (quaternion_to_matrix(br) @ vertices[..., None])[..., 0] + trans
+    w, r = br[..., :1], br[..., 1:]
+    # Rotate by the unit quaternion (w, r): v + 2 r x (r x v + w v); translate by
+    # 2 (w d - w_d r + r x d) = 2 vec(bd * conj(br)).
+    if vertices.dim() == 2:
+        vertices = vertices.expand(br.shape[0], -1, -1)
+    rotated = vertices + 2.0 * _cross(r, _cross(r, vertices) + w * vertices)
+    wd, d = bd[..., :1], bd[..., 1:]
+    trans = 2.0 * (w * d - wd * r + _cross(r, d))
+    return rotated + trans
 
 
 @lru_cache(maxsize=4)
