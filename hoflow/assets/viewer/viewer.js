@@ -154,12 +154,33 @@
     samples.forEach((s) => { const b = s.d.meta.bounds; fullRadius = Math.max(fullRadius, v3(b[1]).sub(v3(b[0])).length() / 2); });
     const groundSize = Math.ceil(4 * (fullRadius + spacing * samples.length / 2) / 0.1) * 0.1;
     const ground = new THREE.Mesh(new THREE.PlaneGeometry(groundSize, groundSize),
-      new THREE.MeshStandardMaterial({ color: 0xd9dde3, roughness: 1.0 }));
-    const grid = new THREE.GridHelper(groundSize, Math.round(groundSize / 0.1), 0xaab1bd, 0xc4cad3);
+      new THREE.MeshStandardMaterial({ color: 0xd9dde3, roughness: 1.0,
+      }));
+    // 10 cm grid of thin quads (GL lines are unreliable across drivers / SwiftShader), built
+    // directly from the two horizontal axes; drawn right after the ground and before the
+    // meshes without depth test, so it cannot z-fight with the coplanar ground while meshes
+    // (all above the ground) still cover it
+    const cells = Math.round(groundSize / 0.1), half = cells * 0.05, gp = [], gi = [];
+    const lineW = Math.max(0.0008, 0.003 * radius);
+    for (let i = -cells / 2; i <= cells / 2; i++) {
+      for (const [a, b] of [[h1, h2], [h2, h1]]) {
+        const k = gp.length / 3;
+        for (const [sa, sb] of [[-1, -1], [1, -1], [1, 1], [-1, 1]]) {
+          const p = a.clone().multiplyScalar(i * 0.1 + sa * lineW).add(b.clone().multiplyScalar(sb * half));
+          gp.push(p.x, p.y, p.z);
+        }
+        gi.push(k, k + 1, k + 2, k, k + 2, k + 3);
+      }
+    }
+    const gridGeom = new THREE.BufferGeometry();
+    gridGeom.setAttribute("position", new THREE.Float32BufferAttribute(gp, 3));
+    gridGeom.setIndex(gi);
+    const grid = new THREE.Mesh(gridGeom, new THREE.MeshBasicMaterial(
+      { color: 0xc6ccd6, depthTest: false, depthWrite: false, side: THREE.DoubleSide }));
+    ground.renderOrder = -2; grid.renderOrder = -1;
     const g0 = groundLevel - 0.001;
-    if (up === "z") { grid.rotation.x = Math.PI / 2; }
-    else if (up === "y") { ground.rotation.x = -Math.PI / 2; }
-    else { ground.rotation.y = Math.PI / 2; grid.rotation.z = -Math.PI / 2; }
+    if (up === "y") ground.rotation.x = -Math.PI / 2;      // PlaneGeometry lies in x-y
+    else if (up === "x") ground.rotation.y = Math.PI / 2;
     ground.position.copy(upV.clone().multiplyScalar(g0));
     grid.position.copy(upV.clone().multiplyScalar(g0 + 0.0005));
     ground.receiveShadow = true;
@@ -177,7 +198,8 @@
     key.shadow.mapSize.set(2048, 2048);
     const sc = key.shadow.camera, ext = radius * 1.6 * Math.max(1, samples.length);
     sc.left = -ext; sc.right = ext; sc.top = ext; sc.bottom = -ext; sc.near = 0.01; sc.far = 12 * radius;
-    key.shadow.bias = -0.0005;
+    key.shadow.bias = -0.0002;
+    key.shadow.normalBias = 0.02 * radius;  // no shadow acne stripes on the flat ground
     scene.add(key, key.target);
     const fill = new THREE.DirectionalLight(0xfff4e8, 0.6);
     fill.position.copy(centreUp.clone().add(h2.clone().multiplyScalar(3 * radius)).add(h1.clone().multiplyScalar(-2 * radius)));
@@ -190,6 +212,7 @@
       const dist = 1.05 * r / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2));
       const dir = h1.clone().multiplyScalar(0.45).add(h2.clone().multiplyScalar(-1.0)).add(upV.clone().multiplyScalar(0.55)).normalize();
       camera.position.copy(centreUp.clone().add(dir.multiplyScalar(dist)));
+      camera.near = dist / 100; camera.far = dist * 50; camera.updateProjectionMatrix();
       controls.target.copy(centreUp);
       controls.update();
     }
