@@ -226,8 +226,10 @@ def test_left_is_mirror_of_right_under_mirrored_pose(right, left):
     tr = torch.rand(3, 3, generator=g, dtype=DT) - 0.5
     flip_aa = torch.tensor([1.0, -1.0, -1.0], dtype=DT)
     flip_x = torch.tensor([-1.0, 1.0, 1.0], dtype=DT)
-    r = _run(right, pose, go, tr)
-    lo = _run(left, (pose.reshape(3, 15, 3) * flip_aa).reshape(3, 45), go * flip_aa, tr * flip_x)
+    betas = torch.randn(3, 10, generator=g, dtype=DT)
+    r = _run(right, pose, go, tr, betas)
+    lo = _run(left, (pose.reshape(3, 15, 3) * flip_aa).reshape(3, 45), go * flip_aa, tr * flip_x,
+              betas)
     torch.testing.assert_close(lo.vertices, r.vertices * flip_x, atol=1e-9, rtol=0)
     torch.testing.assert_close(lo.keypoints, r.keypoints * flip_x, atol=1e-9, rtol=0)
     S = torch.diag(flip_x)

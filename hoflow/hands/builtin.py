@@ -247,9 +247,12 @@ class BuiltinHand(HandModel):
             maps.append(a)
         A = torch.stack(maps, 1)                                           # (B,16,3,3)
         J = torch.stack(shaped, 1)                                         # (B,16,3)
-        local = v0[None, :, None, :] - j0[None, None]                      # (1,V,16,3)
-        per_joint = J[:, None] + torch.einsum("bjkl,bvjl->bvjk", A, local.expand(batch, -1, -1, -1))
-        verts = (self.weights[None, :, :, None] * per_joint).sum(2)
+        # sum_j w_j (J'_j + A_j (v - J_j)) = (sum_j w_j A_j) v + sum_j w_j (J'_j - A_j J_j):
+        # blend 3x3 maps and offsets first, so memory stays O(B V) (not O(B V J)).
+        offset = J - (A @ j0[None, :, :, None])[..., 0]                   # (B,16,3)
+        blend = torch.matmul(self.weights, torch.cat([A.reshape(batch, 16, 9), offset], -1))
+        verts = (blend[..., :9].reshape(batch, -1, 3, 3) @ v0[None, :, :, None])[..., 0] \
+            + blend[..., 9:]
         return verts, J
 
     def sealed_faces(self) -> Tensor:
