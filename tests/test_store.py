@@ -340,10 +340,18 @@ def test_block_sampler_partitions_deterministically():
 
 
 def test_parallel_prepare_equals_sequential(tmp_path):
+    """Workers ship each mesh once (+ its BPS); the store equals the sequential one."""
     root = _folder(tmp_path, _sequences())
-    assert _prepare(root, tmp_path / "seq") == 0
-    assert _prepare(root, tmp_path / "par", "--workers", "2") == 0
+    argv = ["data", "prepare", "--dataset", "synthetic", "--root", str(root), "--frames",
+            str(F), "--shard-size", "2"]
+    assert main(argv + ["--out", str(tmp_path / "seq")]) == 0
+    assert main(argv + ["--out", str(tmp_path / "par"), "--workers", "2"]) == 0
     _assert_same_store(tmp_path / "seq", tmp_path / "par")
+    a, b = Store(tmp_path / "seq").objects, Store(tmp_path / "par").objects
+    np.testing.assert_array_equal(a.bps.take([0, 1]), b.bps.take([0, 1]))
+    for i in range(2):
+        for x, y in zip(a.mesh(i), b.mesh(i)):
+            np.testing.assert_array_equal(x, y)
 
 
 @pytest.mark.shared_data

@@ -182,14 +182,32 @@ def _call_load_item(dataset: str, root: str, opts: dict, item):
     return importlib.import_module(f"hoflow.data.{dataset}").load_item(root, item, **opts)
 
 
-def _convert(load, pos: int, item):
-    """Worker body: item -> record with its source position (or None if skipped)."""
+_SENT: set = set()  # in a worker process: objects whose full entry this worker already sent
+
+
+def _convert(load, pos: int, item, ship_once: bool = False, bps: bool = False):
+    """Worker body: item -> record with its source position (or None if skipped).
+
+    ``ship_once`` (parallel workers): an object's mesh, points and (``bps``) BPS code travel
+    back to the writer with this worker's first record of it, later ones carry a reference.
+    Results arrive in source order, so the writer always sees the full entry first."""
     from hoflow.data.store import record_from_sequence
     seq = load(item)
     if seq is None:
         return None
     rec = record_from_sequence(seq)
     rec["source_pos"] = pos + 1
+    if ship_once:
+        obj = rec["object"]
+        key = (obj.name, obj.geometry_hash())
+        if key in _SENT:
+            rec["object"] = obj.reference()
+        else:
+            _SENT.add(key)
+            if bps and obj.points is not None:
+                from hoflow.data.store_writer import _default_bps
+                encode = _default_bps()
+                obj.bps = None if encode is None else encode(np.asarray(obj.points, np.float32))
     return rec
 
 
@@ -207,18 +225,20 @@ def iter_records(args, split: str, start: int) -> tuple[Iterator[dict | None], i
     items = items[:args.limit]
     todo = list(enumerate(items))[start:]
     if args.workers and args.workers > 1 and len(todo) > 1:
-        return _parallel(functools.partial(_star_convert, load), todo, args.workers), len(todo)
+        fn = functools.partial(_star_convert, load, bps=not args.no_bps)
+        return _parallel(fn, todo, args.workers), len(todo)
     return (_convert(load, k, it) for k, it in todo), len(todo)
 
 
-def _star_convert(load, pair):
-    return _convert(load, *pair)
+def _star_convert(load, pair, bps: bool = False):
+    return _convert(load, *pair, ship_once=True, bps=bps)
 
 
 def _parallel(fn, todo: list, workers: int) -> Iterator:
     pool = mp.get_context("spawn").Pool(workers)
     try:
-        yield from pool.imap(fn, todo, chunksize=8)
+        # small chunks for small jobs (every worker busy), up to 8 items to cut IPC overhead
+        yield from pool.imap(fn, todo, chunksize=max(1, min(8, len(todo) // (4 * workers))))
     finally:
         pool.terminate()
         pool.join()

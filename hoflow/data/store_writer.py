@@ -29,17 +29,28 @@ from hoflow.utils.io import atomic_write_text
 
 @dataclass
 class ObjectEntry:
-    """One object as the writer receives it: canonical mesh (metres) and optional points."""
+    """One object as the writer receives it: canonical mesh (metres) and optional points.
+
+    A *reference* (``vertices is None``, ``hash`` set) names an object whose full entry an
+    earlier record already carried: parallel workers send each mesh once, not per sequence.
+    ``bps`` may be precomputed (by a worker); otherwise the writer computes it once."""
 
     name: str
-    vertices: np.ndarray           # (V,3)
-    faces: np.ndarray              # (F,3)
+    vertices: np.ndarray | None    # (V,3)
+    faces: np.ndarray | None       # (F,3)
     points: np.ndarray | None = None  # (1024,3) canonical surface points, sampled if None
+    hash: str | None = None
+    bps: np.ndarray | None = None     # (D,) precomputed BPS code of ``points``
 
     def geometry_hash(self) -> str:
-        h = hashlib.sha1(np.ascontiguousarray(self.vertices, np.float32).tobytes())
-        h.update(np.ascontiguousarray(self.faces, np.int64).tobytes())
-        return h.hexdigest()[:16]
+        if self.hash is None:
+            h = hashlib.sha1(np.ascontiguousarray(self.vertices, np.float32).tobytes())
+            h.update(np.ascontiguousarray(self.faces, np.int64).tobytes())
+            self.hash = h.hexdigest()[:16]
+        return self.hash
+
+    def reference(self) -> "ObjectEntry":
+        return ObjectEntry(self.name, None, None, hash=self.geometry_hash())
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
@@ -319,6 +330,8 @@ class StoreWriter:
         key = (obj.name, h)
         if key in self._obj_keys:
             return self._obj_keys[key]
+        if obj.vertices is None:
+            raise RuntimeError(f"object reference {key} arrived before its full entry")
         name = obj.name
         if name in self._obj_index:  # same name, different geometry: keep both, say so
             k = 2
@@ -338,7 +351,8 @@ class StoreWriter:
                              "points", got=pts.shape)
         bps = None
         if self.bps_fn is not None:
-            bps = np.asarray(self.bps_fn(pts), np.float32).reshape(-1)
+            code = obj.bps if obj.bps is not None and obj.points is not None else self.bps_fn(pts)
+            bps = np.asarray(code, np.float32).reshape(-1)
             self.info["bps_dim"] = self.info["bps_dim"] or int(bps.shape[0])
         oid = n_obj + len(new_objs)
         new_objs.append((ObjectEntry(name, obj.vertices, obj.faces, pts), obj.name, h, bps))
