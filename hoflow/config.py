@@ -156,6 +156,7 @@ class VAEConfig:
         return int(self.pointnet.global_mlp[-1])
 
     def validate(self, source: str = "VAEConfig") -> "VAEConfig":
+        """Check cross-field consistency; returns ``self`` or raises :class:`InputError`."""
         p = self.pointnet
         n_layers = len(p.sa_npoints)
         if not (len(p.sa_radii) == len(p.sa_nsamples) == len(p.sa_mlps) == n_layers):
@@ -174,10 +175,12 @@ class VAEConfig:
         return self
 
     def to_dict(self) -> dict:
+        """Plain JSON-able dict (for checkpoints)."""
         return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "checkpoint config") -> "VAEConfig":
+        """Inverse of :meth:`to_dict` (missing keys take defaults; unknown keys are errors)."""
         return from_dict(cls, data, source).validate(source)
 
 

@@ -212,3 +212,16 @@ def test_overfits_two_sequences(hand):
     e_v, e_o = _reconstruction_errors_mm(m, batch)
     assert e_v0 > 60 and e_o0 > 40, (e_v0, e_o0)
     assert e_v < 15.0 and e_o < 12.0, (e_v, e_o)
+
+
+def test_bf16_autocast_forward_and_loss(hand):
+    """Under CPU bf16 autocast the network runs in bf16 but features and losses stay float32."""
+    m = _model(hand).train()
+    batch = smooth_batch(2, 16, 128)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = m(batch, generator=torch.Generator().manual_seed(0))
+        losses = vae_losses(out, hand, m.cfg.loss)
+    assert out.features.point_maps.dtype == torch.float32
+    assert losses.total.dtype == torch.float32 and torch.isfinite(losses.total)
+    losses.total.backward()
+    assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)

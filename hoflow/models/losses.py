@@ -19,6 +19,7 @@ Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, fields
 
 import torch
@@ -84,7 +85,18 @@ def hand_vertices(hand_model: HandModel, global_orient: Tensor, hand_pose: Tenso
 
 
 def vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VAELosses:
-    """All Inter-VAE terms for a forward pass ``out`` of :class:`InterVAE`."""
+    """All Inter-VAE terms for a forward pass ``out`` of :class:`InterVAE`.
+
+    Computed in float32 with autocast off (6D -> axis-angle and skinning are not bf16-safe);
+    the decoder outputs are upcast, so gradients still flow into a bf16-autocast network."""
+    with torch.autocast(out.hand.device.type, enabled=False):
+        return _vae_losses(out, hand_model, cfg)
+
+
+def _vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VAELosses:
+    out = dataclasses.replace(out, hand=out.hand.float(), object=out.object.float(),
+                              mu_o=out.mu_o.float(), logvar_o=out.logvar_o.float(),
+                              mu_h=out.mu_h.float(), logvar_h=out.logvar_h.float())
     valid, feats = out.valid, out.features
     tgt_h = feats.hand_target
     pose = masked_l1(out.hand[..., :96], tgt_h[..., :96], valid)

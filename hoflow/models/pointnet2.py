@@ -112,14 +112,17 @@ class Grouping:
     neighbours: list[Tensor]
 
     def select(self, b: int) -> "Grouping":
+        """The grouping of batch item ``b`` (batch size 1)."""
         return Grouping([c[b:b + 1] for c in self.centroids], [n[b:b + 1] for n in self.neighbours])
 
     def to(self, device: torch.device) -> "Grouping":
+        """A copy with every index tensor on ``device``."""
         return Grouping([c.to(device) for c in self.centroids],
                         [n.to(device) for n in self.neighbours])
 
     @staticmethod
     def cat(parts: list["Grouping"]) -> "Grouping":
+        """Concatenate groupings along the batch dimension."""
         n_levels = len(parts[0].centroids)
         return Grouping([torch.cat([p.centroids[l] for p in parts]) for l in range(n_levels)],
                         [torch.cat([p.neighbours[l] for p in parts]) for l in range(n_levels)])
@@ -158,6 +161,7 @@ class GroupingCache:
 
     @staticmethod
     def key_for(points: Tensor, object_id: int | None) -> tuple:
+        """Cache key of one object's canonical points (P,3): its id if >= 0, else a SHA-1."""
         if object_id is not None and int(object_id) >= 0:
             return ("id", int(object_id), int(points.shape[0]))
         digest = hashlib.sha1(points.detach().float().cpu().contiguous().numpy().tobytes())
@@ -274,6 +278,7 @@ class PointNet2Encoder(nn.Module):
 
     @property
     def out_dim(self) -> int:
+        """Width D of the frame feature."""
         return int(self.cfg.global_mlp[-1])
 
     def grouping(self, canonical: Tensor, object_ids: Tensor | None = None) -> Grouping:

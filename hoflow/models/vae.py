@@ -76,6 +76,7 @@ class ResBlock1D(nn.Module):
         self.proj = nn.Conv1d(width, width, 1)
 
     def forward(self, x: Tensor) -> Tensor:
+        """(B,H,T) -> (B,H,T)."""
         return x + self.proj(torch.relu(self.conv(torch.relu(x))))
 
 
@@ -102,6 +103,7 @@ class TemporalEncoder(nn.Module):
         self.to_logvar = nn.Conv1d(H, cfg.latent_dim, 1)
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(B,N,in_dim) -> mu, logvar, each (B,Z,N/4)."""
         h = torch.relu(self.conv_in(self.in_mlp(x).transpose(1, 2)))
         for stage in self.stages:
             h = stage(h)
@@ -123,6 +125,7 @@ class TemporalDecoder(nn.Module):
         self.conv_out = nn.Conv1d(H, out_dim, 3, padding=1)
 
     def forward(self, z: Tensor) -> Tensor:
+        """(B,Z_in,N/4) -> (B,N,out_dim)."""
         h = torch.relu(self.conv_in(z))
         for stage in self.stages:
             h = stage["res"](h)
@@ -213,7 +216,9 @@ class InterVAE(nn.Module):
                                  got=None if t is None else tuple(t.shape))
         betas = batch.get("right_betas")
         hand = self.hand_on(pose.device)
-        with torch.no_grad():
+        # Kinematics and rotations in full precision even under bf16 autocast: a bf16 joint
+        # transform is off by millimetres.
+        with torch.no_grad(), torch.autocast(pose.device.type, enabled=False):
             feats = compute_features(hand, pose, batch["object_points"],
                                      batch["right_global_orient"], batch["right_hand_pose"],
                                      batch["right_transl"], betas, self.cfg.object_relative)
@@ -248,6 +253,7 @@ class InterVAE(nn.Module):
     @staticmethod
     def reparameterize(mu: Tensor, logvar: Tensor, generator: torch.Generator | None = None
                        ) -> Tensor:
+        """z = mu + exp(logvar / 2) * eps, eps ~ N(0, I) drawn from ``generator``."""
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         return mu + torch.exp(0.5 * logvar) * eps
 
