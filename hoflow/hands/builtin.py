@@ -62,6 +62,8 @@ from hoflow.hands.base import MANO_PARENTS, HandModel, HandOutput
 from hoflow.hands.lbs import forward_kinematics, skin_vertices, translate_transforms
 from hoflow.rotations import axis_angle_to_matrix, matrix_to_quaternion, quaternion_to_matrix
 
+__all__ = ["BuiltinHand", "dual_quaternion_skinning", "ASSET_PATH", "FIST_LOCAL"]
+
 ASSET_PATH = Path(__file__).resolve().parent.parent / "assets" / "builtin_hand_right.npz"
 MIRROR = np.array([-1.0, 1.0, 1.0])          # x -> -x for positions
 MIRROR_AXIS = np.array([1.0, -1.0, -1.0])    # rotation vectors under that reflection

@@ -26,6 +26,9 @@ import sys
 
 import numpy as np
 
+__all__ = ["design_skeleton", "hand_sdf", "build_mesh", "skinning_weights",
+           "fingertip_vertices", "joint_limits", "build_asset", "main"]
+
 # --------------------------------------------------------------------------------------------
 # Skeleton design (right hand). u = distance from J0 toward the fingers (-x), w = lateral
 # offset toward the thumb (+z), y = dorsal offset (+y, the back of the hand).
@@ -264,6 +267,8 @@ def _project(v: np.ndarray, sk: dict, iters: int = 3) -> np.ndarray:
 
 
 def build_mesh(sk: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Rest right-hand skin: (V,3) float64 vertices (metres) and (F,3) int64 faces, closed
+    2-manifold, outward winding (level set -> quadric decimation -> surface projection)."""
     import igl
 
     v, f = _mesh_level_set(sk)
@@ -377,6 +382,7 @@ def build_asset() -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line: regenerate the asset (``--out PATH [--force]``); returns the exit code."""
     parser = argparse.ArgumentParser(
         prog="python -m hoflow.hands.builtin_mesh",
         description="Regenerate the built-in hand asset (deterministic, ~1 minute).",
