@@ -86,6 +86,13 @@ def bench(num: int, frames: int, workdir: Path) -> list[tuple[str, float]]:
                 str(workdir / "gx"), "--splits", "all", "--hands", "right"]
         rows.append((f"prepare: real GraspXL example ({n_gx} files, mesh load + sampling + BPS)",
                      _rate(n_gx, lambda: cli(argv))))
+        from hoflow.data import LOADERS
+        rows.append(("real GraspXL example: original files through the loader",
+                     _rate(n_gx, lambda: list(LOADERS["graspxl"](gx, "all")))))
+        gds = StoreDataset(Store(workdir / "gx"), "all")
+        rows.append(("real GraspXL example: its store, batches of 64 (shuffled)",
+                     _rate(len(gds), lambda: [b for b in make_loader(
+                         gds, 64, sampler=DistributedShardSampler(gds, 1, 0))])))
     store = Store(store_dir)
     rng = np.random.default_rng(1)
     order = rng.permutation(num)
@@ -130,7 +137,11 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as d:
         rows = bench(args.num_seqs, args.frames, Path(d))
     load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    base = dict(rows)["motion files: Sequence.load + pad, random order"]
+    rates = dict(rows)
+    gx_base = "real GraspXL example: original files through the loader"
+    base_of = {name: (rates.get(gx_base) if name.startswith("real GraspXL example:")
+                      else rates["motion files: Sequence.load + pad, random order"])
+               for name, _ in rows if not name.startswith("prepare")}
     lines = [f"# Data loading: store vs motion files\n",
              f"{args.num_seqs} GraspXL-like sequences (155 frames padded to {args.frames}, one "
              f"right hand, ~2.5k-vertex objects, 10 sequences per object); warm page cache; "
@@ -139,9 +150,12 @@ def main(argv=None) -> int:
              f"{load1:.1f} at end (other jobs share the machine: compare rows within one run). "
              f"Command: `python -m benchmarks.data --num-seqs {args.num_seqs} --frames "
              f"{args.frames}`.\n",
-             "| path | items/s | vs motion files |", "|---|---:|---:|"]
+             "| path | items/s | vs loading the original files |", "|---|---:|---:|"]
     for name, r in rows:
-        lines.append(f"| {name} | {r:,.0f} | {'' if name.startswith('prepare') else f'{r / base:.1f}x'} |")
+        ratio = f"{r / base_of[name]:.1f}x" if name in base_of else ""
+        lines.append(f"| {name} | {r:,.0f} | {ratio} |")
+    lines.append("\nRatios: synthetic rows against `Sequence.load` of the hoflow motion files, "
+                 "GraspXL rows against the GraspXL loader on the original `mano_*.npy` files.")
     text = "\n".join(lines) + "\n"
     print(text)
     out = Path(args.out)
