@@ -308,6 +308,10 @@ def test_add_array_roundtrip_and_torch_dataset(tmp_path):
     np.testing.assert_array_equal(obj, seqs[3].object.points)
     with pytest.raises(InputError, match="object_bps"):
         StoreDataset(again, "train", fields=["object_bps"])
+    shifted = StoreDataset(again, "train", fields=["right_transl"],
+                           augment=lambda b: {"right_transl": b["right_transl"] + 1.0})
+    np.testing.assert_allclose(shifted.batch([0, 1])["right_transl"][1].numpy(),
+                               _pad(seqs[1].hands["right"].transl, F) + 1.0)
 
 
 @pytest.mark.parametrize("n,world,drop_last", [(10, 3, False), (10, 3, True), (2, 4, False)])
