@@ -65,7 +65,7 @@ class Pipeline:
         self.std = torch.tensor(config["token_std"], dtype=torch.float32, device=device)
         self.fps = float(config.get("fps", 20.0))
         self.hands = tuple(config.get("hands", ["right"]))
-        self.hand_kind = config["vae"].get("hand", "builtin")
+        self.hand_kind = (config.get("vae") or {}).get("hand", "builtin")
         self.source = source
         self.last_stats = GenerationStats()
 
@@ -87,10 +87,13 @@ class Pipeline:
         conf = ck["config"]
         flow = FlowModel(FlowConfig.from_dict(conf["flow"]))
         flow.load_state_dict(ck["ema"] if use_ema and ck.get("ema") else ck["model"])
-        vae = build_vae(VAEConfig.from_dict(conf["vae"]["vae"]), conf["vae"].get("hand",
-                        "builtin"), mano_dir)
-        vae.load_state_dict(ck["extra"]["vae_state"])
-        return cls(flow.to(dev).eval(), vae.to(dev).eval(), conf, dev, source=str(path))
+        vae = None
+        if conf.get("vae"):   # R1 (pose tokens) has no VAE
+            vae = build_vae(VAEConfig.from_dict(conf["vae"]["vae"]), conf["vae"].get(
+                "hand", "builtin"), mano_dir)
+            vae.load_state_dict(ck["extra"]["vae_state"])
+            vae = vae.to(dev).eval()
+        return cls(flow.to(dev).eval(), vae, conf, dev, source=str(path))
 
     # ------------------------------------------------------------------------ inputs
     def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
@@ -159,7 +162,11 @@ class Pipeline:
                                 steps=steps or c.ode_steps, noise=torch.stack(noise),
                                 orders=torch.stack(orders), num_tokens=L, progress=progress)
         tokens = out.tokens.float() * self.std + self.mean
-        dec = decode_tokens(self.vae, tokens, tuple(hands or self.hands))
+        if self.vae is None:
+            from hoflow.training.pose_tokens import decode_pose_tokens
+            dec = decode_pose_tokens(tokens, tuple(hands or self.hands))
+        else:
+            dec = decode_tokens(self.vae, tokens, tuple(hands or self.hands))
         results: list[list[Sequence]] = [[] for _ in requests]
         for i, (r, k) in enumerate(rows):
             hp = {}

@@ -133,3 +133,38 @@ def test_generate_rejects_bad_input(store, tmp_path, capsys):
     rows = read_prompt_file(str(bad), skip_bad=True)
     assert rows == [("lift the box", str(store / "box.obj"))]
     assert "row 4" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ablation_variants_pose_and_parallel(store):
+    """R1 (pose-space tokens, no VAE) and R3 (parallel) run through the same code paths."""
+    from hoflow.pipeline import Pipeline
+    from hoflow.training.flow import train_flow
+    from hoflow.training.pose_tokens import (FRAME_DIM, decode_pose_tokens, encode_pose_store,
+                                             pose_targets)
+
+    data = store / "store"
+    shapes = encode_pose_store(data, force=True, progress=False)
+    assert shapes["train"] == (8, F // 4, 4 * 2 * FRAME_DIM)
+    # decoding pose tokens gives back the (scene-frame) motion exactly
+    from hoflow.training.hand_items import HandItems
+    b = HandItems(Store(data), "train").__getitems__([0])
+    tok = torch.from_numpy(Store(data).split("train").batch([0], ["pose_tokens"])["pose_tokens"])
+    dec = decode_pose_tokens(tok)
+    t0 = b["object_transl"][:, :1]
+    torch.testing.assert_close(dec["object_pose"][..., :3, 3], b["object_transl"] - t0,
+                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(dec["right"]["transl"], b["right_transl"] - t0, atol=1e-5,
+                               rtol=0)
+    assert pose_targets(b).shape == (1, F, FRAME_DIM)
+    train_flow(data, None, store / "r1", "tiny", train=_tc(4), overrides={"variant": "pose"},
+               progress=False)
+    seq = Pipeline.from_pretrained(store / "r1" / "last.pt").generate(
+        "lift the box", str(store / "box.obj"))[0]
+    assert seq.num_frames == F and seq.hands["right"].hand_pose.shape == (F, 45)
+    train_flow(data, store / "vae" / "last.pt", store / "r3", "tiny", train=_tc(4),
+               overrides={"variant": "parallel"}, progress=False)
+    pipe = Pipeline.from_pretrained(store / "r3" / "last.pt")
+    assert pipe.cfg.iterations == 1
+    pipe.generate("lift the box", str(store / "box.obj"))
+    assert pipe.last_stats.head_rows == F // 4 * 2 * 2 * pipe.cfg.ode_steps  # one iteration

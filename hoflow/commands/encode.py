@@ -7,11 +7,14 @@ import argparse
 EXAMPLES = """examples:
   hoflow encode --checkpoint runs/vae/last.pt --data data/store
   hoflow encode --checkpoint runs/vae/last.pt --data data/store --splits train --force
+  hoflow encode --pose --data data/store        # pose-space tokens for the R1 ablation
 """
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", required=True, help="a VAE checkpoint")
+    p.add_argument("--checkpoint", default=None, help="a VAE checkpoint (not with --pose)")
+    p.add_argument("--pose", action="store_true", help="write pose-space tokens for the R1 "
+                   "ablation instead (no VAE)")
     p.add_argument("--data", required=True, help="the data store to add `tokens` to")
     p.add_argument("--splits", default=None, help="comma-separated (default: all)")
     p.add_argument("--batch-size", type=int, default=32)
@@ -22,14 +25,22 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hoflow.errors import InputError
     from hoflow.training.distributed import resolve_device
+    from hoflow.training.pose_tokens import encode_pose_store
     from hoflow.training.vae import encode_store, load_vae
 
-    dev = resolve_device(args.device)
-    model = load_vae(args.checkpoint, device=dev, mano_dir=args.mano_dir)
     splits = args.splits.split(",") if args.splits else None
-    shapes = encode_store(model, args.data, splits, args.batch_size, dev, args.force,
-                          progress=not args.no_progress)
+    if args.pose:
+        shapes = encode_pose_store(args.data, splits, args.batch_size, args.force,
+                                   progress=not args.no_progress)
+    else:
+        if not args.checkpoint:
+            raise InputError("--checkpoint", None, "a VAE checkpoint (or --pose)")
+        dev = resolve_device(args.device)
+        model = load_vae(args.checkpoint, device=dev, mano_dir=args.mano_dir)
+        shapes = encode_store(model, args.data, splits, args.batch_size, dev, args.force,
+                              progress=not args.no_progress)
     for s, shp in shapes.items():
         print(f"{s}: tokens {shp}")
     return 0

@@ -26,9 +26,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     f = sub.add_parser("flow", help="train the masked autoregressive flow model",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(f, lr=1e-4, min_lr=1e-5)
-    f.add_argument("--vae", required=True, help="the frozen VAE checkpoint")
-    f.add_argument("--variant", choices=("mar", "parallel"), default="mar",
-                   help="mar = R4 full model; parallel = R3 (all tokens in one step)")
+    f.add_argument("--vae", default=None, help="the frozen VAE checkpoint (not for --variant "
+                   "pose)")
+    f.add_argument("--variant", choices=("mar", "parallel", "pose"), default="mar",
+                   help="mar = R4 full model; parallel = R3 (all tokens in one step); "
+                   "pose = R1 (pose-space tokens from `hoflow encode --pose`, no VAE)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,8 +46,11 @@ def run(args: argparse.Namespace) -> int:
                       resume=args.resume, force=args.force, augment=not args.no_augment,
                       overrides=over, progress=not args.no_progress)
     else:
+        from hoflow.errors import InputError
         from hoflow.training.flow import train_flow
 
+        if args.vae is None and args.variant != "pose":
+            raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
         if args.variant != "mar":
             over["variant"] = args.variant
         t = train_flow(args.data, args.vae, args.out, args.preset, train=train_config(args),

@@ -81,4 +81,6 @@ def get_flow_config(name: str, **overrides) -> FlowConfig:
         cfg.text_dim = TEXT_DIMS[cfg.text_encoder]
     if cfg.variant not in ("mar", "parallel", "pose"):
         raise InputError("--variant", None, "'mar', 'parallel' or 'pose'", got=repr(cfg.variant))
+    if cfg.variant == "parallel" and "iterations" not in overrides:
+        cfg.iterations = 1   # R3: every token predicted at once, no autoregression
     return cfg

@@ -29,6 +29,7 @@ from hoflow.models.flow_config import FlowConfig, get_flow_config
 from hoflow.models.mar import FlowModel
 from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.training.pose_tokens import POSE_FIELD
 from hoflow.training.vae import TOKEN_FIELD
 
 KIND = "flow"
@@ -68,35 +69,43 @@ def token_stats(store: Store, split: str = "train", token_field: str = TOKEN_FIE
     return tok.mean(0).astype(np.float32), np.maximum(tok.std(0), 1e-4).astype(np.float32)
 
 
-def train_flow(data: str | Path, vae_checkpoint: str | Path, out: str | Path,
+def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | Path,
                preset: str = "small", *, train: TrainConfig | None = None,
                init: str | None = None, resume: bool = False, force: bool = False,
                overrides: dict | None = None, progress: bool = True) -> Trainer:
-    """Train (or resume / fine-tune) the flow model on a store's encoded ``train`` split."""
+    """Train (or resume / fine-tune) the flow model on a store's encoded ``train`` split.
+
+    ``overrides={"variant": "pose"}`` trains R1 on pose tokens (``hoflow encode --pose``),
+    for which ``vae_checkpoint`` may be None."""
     store = Store(data)
-    vae_ck = load_checkpoint(vae_checkpoint, kind="vae")
+    pose = (overrides or {}).get("variant") == "pose"
+    field = POSE_FIELD if pose else TOKEN_FIELD
+    vae_ck = None if (pose and vae_checkpoint is None) else load_checkpoint(vae_checkpoint,
+                                                                             kind="vae")
     tok_shape = None
-    if TOKEN_FIELD in store.split("train").fields:
-        tok_shape = store.split("train").batch([0], [TOKEN_FIELD])[TOKEN_FIELD].shape[1:]
+    if field in store.split("train").fields:
+        tok_shape = store.split("train").batch([0], [field])[field].shape[1:]
     if tok_shape is None:
-        raise InputError(data, TOKEN_FIELD, "latent tokens (run `hoflow encode` first)")
+        raise InputError(data, field, "tokens (run `hoflow encode" + (" --pose" if pose else "")
+                         + "` first)")
     cfg = get_flow_config(preset, num_tokens=int(tok_shape[0]), token_dim=int(tok_shape[1]),
                           **(overrides or {}))
     if resume and (Path(out) / "last.pt").exists():
         cfg = FlowConfig.from_dict(load_checkpoint(Path(out) / "last.pt")["config"]["flow"])
-    mean, std = token_stats(store)
-    items = FlowItems(store, "train", cfg.text_encoder, mean, std)
+    mean, std = token_stats(store, token_field=field)
+    items = FlowItems(store, "train", cfg.text_encoder, mean, std, token_field=field)
     model = FlowModel(cfg)
     model_config = {"flow": cfg.to_dict(), "token_mean": mean.tolist(),
-                    "token_std": std.tolist(), "vae": vae_ck["config"],
+                    "token_std": std.tolist(), "vae": vae_ck["config"] if vae_ck else None,
                     "hands": list(store.info.get("hands", ["right"])),
                     "fps": float(store.split("train").batch([0], ["fps"])["fps"][0]),
                     "frames": store.frames}
-    vae_state = vae_ck["ema"] if vae_ck.get("ema") else vae_ck["model"]
+    vae_state = None if vae_ck is None else (vae_ck["ema"] if vae_ck.get("ema")
+                                             else vae_ck["model"])
     trainer = Trainer(model, lambda m, b: m(b), items, train or TrainConfig(lr=1e-4,
                       min_lr=1e-5), out, kind=KIND, model_config=model_config, init=init,
                       resume=resume, force=force, progress=progress,
                       extra={"data": str(data), "vae_checkpoint": str(vae_checkpoint),
-                             "vae_state": vae_state})
+                             **({"vae_state": vae_state} if vae_state is not None else {})})
     trainer.fit()
     return trainer
