@@ -379,6 +379,16 @@ class Sequence:
         from hoflow.utils.io import atomic_save_npz
         return atomic_save_npz(path, self.to_arrays(), force=force)
 
+    def to_html(self, path: str | os.PathLike, force: bool = False, **kwargs) -> Path:
+        """Write a self-contained viewer page (see :func:`hoflow.viz.write_viewer`)."""
+        from hoflow.viz import sequence_to_html
+        return sequence_to_html(self, path, force=force, **kwargs)
+
+    def render(self, path: str | os.PathLike, force: bool = False, **kwargs) -> Path:
+        """Render an offscreen .mp4 / .gif (see :func:`hoflow.viz.render_video`)."""
+        from hoflow.viz import sequence_render
+        return sequence_render(self, path, force=force, **kwargs)
+
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Sequence":
         """Read a motion file (never unpickles: ``allow_pickle=False``)."""
