@@ -288,3 +288,28 @@ def test_builtin_hand_default_path(tmp_path, hand):
     out = sequence_to_html(s, tmp_path / "b.html")
     h = _payload(out.read_text())["samples"][0]["hands"][0]
     assert h["nv"] == load_hand("builtin").num_vertices
+
+
+def test_two_hands_and_no_hands(tmp_path, seq, hand, mano_dir):
+    from hoflow.data.sequence import HandParams
+    from hoflow.viz import write_viewer
+
+    left = load_hand("mano", side="left", mano_dir=str(mano_dir))
+    r = seq.hands["right"]
+    both = Sequence(fps=seq.fps, text="", object=seq.object, object_pose=seq.object_pose,
+                    hands={"right": r, "left": HandParams(r.global_orient, r.hand_pose,
+                                                          r.transl - np.float32([0.1, 0, 0]))},
+                    metadata={"up_axis": "z"})
+    with pytest.raises(InputError, match="left"):  # a right model cannot pose the left hand
+        build_scene(both, hand=hand)
+    sc = build_scene(both, hand={"right": hand, "left": left})
+    assert [h.side for h in sc.hands] == ["right", "left"] and sc.title == "sphere"
+    with torch.no_grad():
+        ref = left(torch.as_tensor(both.hands["left"].global_orient),
+                   torch.as_tensor(both.hands["left"].hand_pose),
+                   torch.as_tensor(both.hands["left"].transl)).vertices.numpy()
+    np.testing.assert_allclose(sc.hands[1].vertices, ref, atol=1e-6)
+    none = Sequence(fps=seq.fps, text="a bowl", object=seq.object, object_pose=seq.object_pose,
+                    metadata={"up_axis": "z"})
+    page = write_viewer([none], tmp_path / "none.html", hand=hand).read_text()
+    assert _payload(page)["samples"][0]["hands"] == []

@@ -109,15 +109,16 @@ html,body{margin:0;height:100%;overflow:hidden;font:14px/1.35 system-ui,-apple-s
   background:rgba(255,255,255,.8);border-radius:8px;padding:6px 10px}
 .sw{display:inline-block;width:11px;height:11px;border-radius:3px;margin:0 5px 0 9px;
   vertical-align:-1px}
-#bar{position:absolute;left:12px;right:12px;bottom:12px;display:flex;gap:10px;
+#bar{position:absolute;left:12px;right:12px;bottom:12px;display:flex;gap:8px;
   align-items:center;flex-wrap:wrap;background:rgba(255,255,255,.9);border-radius:10px;
   padding:8px 12px;box-shadow:0 1px 6px rgba(20,30,50,.15)}
 #bar button{font-size:15px;width:38px;height:30px;border:0;border-radius:7px;background:#2d5fa8;
   color:#fff;cursor:pointer}
-#scrub{flex:1;min-width:140px;accent-color:#2d5fa8}
-#time{font-variant-numeric:tabular-nums;min-width:150px;color:#39455a}
+#scrub{flex:1;min-width:80px;accent-color:#2d5fa8}
+#time{font-variant-numeric:tabular-nums;min-width:120px;color:#39455a;font-size:13px}
+#sample{max-width:160px}
 #bar select,#bar label{font-size:13px;color:#39455a}
-#status{position:absolute;right:16px;bottom:62px;font-size:11px;color:#8a94a6}
+#status{position:absolute;right:18px;top:50px;font-size:11px;color:#8a94a6}
 #status.error{color:#b00020;font-size:14px;background:#fff;padding:6px 10px;border-radius:6px}
 """
 

@@ -111,8 +111,8 @@ def _hand_models(hand, sides, mano_dir):
     """side -> HandModel from a kind string, one HandModel, or a {side: HandModel} dict."""
     from hoflow.hands import HandModel, load_hand
 
-    if isinstance(hand, HandModel):
-        return {s: hand for s in sides}
+    if isinstance(hand, HandModel):  # one model serves only its own side
+        hand = {getattr(hand, "side", "right"): hand}
     if isinstance(hand, dict):
         missing = [s for s in sides if s not in hand]
         if missing:
