@@ -1,0 +1,231 @@
+"""Speed levers on top of :func:`hoflow.sampling.sample_tokens` (same algorithm, same output
+type, same arguments), each switchable on its own so the benchmarks can measure them:
+
+* ``precision="bf16"``: backbone and head under ``torch.autocast`` to bfloat16 (AMX on recent
+  Xeons, tensor cores on GPUs); the ODE state, the CFG mix and the tokens stay fp32. The
+  head's weights are pre-cast once to bf16 copies, so no per-call weight cast is paid.
+* ``fused=True``: the 16 per-block AdaLN modulations of the head depend only on
+  ``y = t_emb + cond_proj(h)``, not on the residual stream, so all of them (and the final
+  layer's) come from ONE matmul with the stacked weights (1 kernel instead of depth + 1; the
+  same FLOPs). The time embedding is computed for one row and broadcast, because the
+  fixed-step solvers pass the same τ to every row.
+* ``compile=True``: ``torch.compile`` of the (fused) velocity function after construction;
+  :attr:`FastSampler.compile_seconds` reports the first-call cost separately.
+* ``cfg_batched=False`` / ``host_sync=True`` exist only to measure those levers by turning them
+  OFF: two separate backbone and head passes for CFG, and one device->host read per head
+  evaluation (what an adaptive solver's step-size control does).
+
+The fast path keeps everything else of ``sample_tokens``: head only on finalised tokens, one
+noise draw per position up front, no host synchronisation inside the loop.
+
+    sampler = FastSampler(model, precision="bf16")
+    out = sampler.sample(e_text, e_bps, iterations=18, cfg=1.5, solver="heun", steps=4)
+
+Tolerance (tests/test_fast_sampler.py): fp32 fused == ``sample_tokens`` to 1e-4 relative RMS;
+bf16 to 5 % relative token RMS on the tiny preset.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterator
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from hoflow.errors import InputError
+from hoflow.models.flow_head import FlowHead, modulate, timestep_embedding
+from hoflow.sampling.sampler import SampleOutput, sample_tokens
+
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+# =============================================================================================
+# Fused head
+# =============================================================================================
+
+
+class FusedHeadVelocity(nn.Module):
+    """The same function as ``FlowHead.velocity`` with all AdaLN modulations in one matmul.
+
+    Holds a snapshot of the head's weights (stacked modulation weights are a copy; the other
+    layers are shared with ``head``), optionally cast to ``weight_dtype``. Rebuild it after
+    the head's weights change.
+    """
+
+    def __init__(self, head: FlowHead, weight_dtype: torch.dtype | None = None,
+                 uniform_tau: bool = True):
+        super().__init__()
+        self.head, self.uniform_tau = head, uniform_tau
+        self.width = head.in_proj.out_features
+        adas = [blk.ada[1] for blk in head.blocks] + [head.final_ada[1]]
+        w = torch.cat([a.weight.detach() for a in adas], 0)          # (depth*3W + 2W, W)
+        b = torch.cat([a.bias.detach() for a in adas], 0)
+        self.register_buffer("mod_w", w if weight_dtype is None else w.to(weight_dtype))
+        self.register_buffer("mod_b", b if weight_dtype is None else b.to(weight_dtype))
+        self.dtype = weight_dtype
+        # weight copies of the remaining linears in the compute dtype (autocast would cast
+        # them on every call otherwise)
+        self._lin: dict[str, tuple[Tensor, Tensor]] = {}
+        names = {"in": head.in_proj, "t0": head.time_mlp[0], "t2": head.time_mlp[2],
+                 "cond": head.cond_proj, "out": head.out}
+        for i, blk in enumerate(head.blocks):
+            names[f"m{i}a"], names[f"m{i}b"] = blk.mlp[0], blk.mlp[2]
+        for k, m in names.items():
+            wk, bk = m.weight.detach(), m.bias.detach()
+            if weight_dtype is not None:
+                wk, bk = wk.to(weight_dtype), bk.to(weight_dtype)
+            self.register_buffer(f"w_{k}", wk)
+            self.register_buffer(f"b_{k}", bk)
+
+    def _linear(self, x: Tensor, key: str) -> Tensor:
+        return F.linear(x, getattr(self, f"w_{key}"), getattr(self, f"b_{key}"))
+
+    def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
+        """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
+        cdt = self.dtype or x.dtype
+        xin, cin = x.to(cdt), cond.to(cdt)
+        t = tau[:1] if self.uniform_tau else tau       # fixed-step solvers: one τ for all rows
+        temb = timestep_embedding(t, self.head.time_embed).to(cdt)
+        y = self._linear(F.silu(self._linear(temb, "t0")), "t2") + self._linear(cin, "cond")
+        mods = F.linear(F.silu(y), self.mod_w, self.mod_b)             # (N, depth*3W + 2W)
+        W = self.width
+        h = self._linear(xin, "in")
+        for i, blk in enumerate(self.head.blocks):
+            shift, scale, gate = mods[:, 3 * W * i: 3 * W * (i + 1)].chunk(3, dim=-1)
+            u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale)
+            h = h + gate * self._linear(F.silu(self._linear(u, f"m{i}a")), f"m{i}b")
+        shift, scale = mods[:, 3 * W * len(self.head.blocks):].chunk(2, dim=-1)
+        out = self._linear(modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps),
+                                    shift, scale), "out")
+        return out.to(x.dtype)
+
+
+# =============================================================================================
+# Model view handed to sample_tokens
+# =============================================================================================
+
+
+class _HeadView:
+    """``.velocity`` as sample_tokens calls it, with the lever switches applied."""
+
+    def __init__(self, velocity, cfg_batched: bool, host_sync: bool):
+        self._velocity, self.cfg_batched, self.host_sync = velocity, cfg_batched, host_sync
+        self.evals = 0
+
+    def velocity(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
+        self.evals += 1
+        if self.cfg_batched:
+            v = self._velocity(x, tau, cond)
+        else:   # cond / uncond rows (sample_tokens stacks them as halves) in two calls
+            n = x.shape[0] // 2
+            v = torch.cat([self._velocity(x[:n], tau[:n], cond[:n]),
+                           self._velocity(x[n:], tau[n:], cond[n:])])
+        if self.host_sync:
+            float(v.abs().amax())           # an adaptive solver's error norm read on the host
+        return v
+
+
+class _MarView(nn.Module):
+    """The MAR backbone, optionally run as two half-batch passes (CFG lever off)."""
+
+    def __init__(self, mar: nn.Module, batched: bool):
+        super().__init__()
+        self.mar, self.batched = mar, batched
+
+    def forward(self, tokens: Tensor, masked: Tensor, c: Tensor) -> Tensor:
+        if self.batched or tokens.shape[0] % 2:
+            return self.mar(tokens, masked, c)
+        n = tokens.shape[0] // 2
+        return torch.cat([self.mar(tokens[:n], masked[:n], c[:n]),
+                          self.mar(tokens[n:], masked[n:], c[n:])])
+
+
+class _ModelView:
+    """Duck-typed FlowModel for sample_tokens: cfg, cond, mar, head.velocity, parameters()."""
+
+    def __init__(self, model: nn.Module, head: _HeadView, mar: nn.Module):
+        self.cfg, self.cond, self.mar, self.head, self._model = model.cfg, model.cond, mar, \
+            head, model
+
+    def parameters(self) -> Iterator[nn.Parameter]:
+        return self._model.parameters()
+
+
+# =============================================================================================
+# The sampler
+# =============================================================================================
+
+
+class FastSampler:
+    """Reusable fast sampling path for one :class:`~hoflow.models.mar.FlowModel`.
+
+    Args:
+        model: a FlowModel in fp32 (eval mode is set here).
+        precision: 'fp32' | 'bf16' | 'fp16' (autocast dtype; the ODE state stays fp32).
+        fused: use :class:`FusedHeadVelocity` (else the model's own ``head.velocity``).
+        compile: ``torch.compile`` the velocity function (falls back to eager, with
+            :attr:`compile_error` set, if compilation fails).
+        compile_mode: passed to torch.compile (e.g. 'reduce-overhead' = CUDA graphs on GPU).
+        cfg_batched / host_sync: lever switches, see the module docstring.
+    """
+
+    def __init__(self, model: nn.Module, *, precision: str = "bf16", fused: bool = True,
+                 compile: bool = False, compile_mode: str | None = None,
+                 cfg_batched: bool = True, host_sync: bool = False):
+        if precision not in PRECISIONS:
+            raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
+                             got=repr(precision))
+        self.model = model.eval()
+        self.precision, self.dtype = precision, PRECISIONS[precision]
+        self.device = next(model.parameters()).device
+        if fused:
+            vel = FusedHeadVelocity(model.head, self.dtype)
+        else:
+            vel = model.head.velocity
+        self.compile_error: str | None = None
+        self.compile_seconds: float | None = None
+        self._compiled = compile
+        self._eager = vel
+        if compile:
+            try:
+                vel = torch.compile(vel, mode=compile_mode, dynamic=None)
+            except Exception as e:   # noqa: BLE001 - report and fall back to eager
+                self.compile_error = f"{type(e).__name__}: {e}"
+                self._compiled = False
+        self.head = _HeadView(vel, cfg_batched, host_sync)
+        self.view = _ModelView(model, self.head, _MarView(model.mar, cfg_batched))
+
+    def _autocast(self):
+        return torch.autocast(self.device.type, dtype=self.dtype or torch.float32,
+                              enabled=self.dtype is not None)
+
+    @torch.no_grad()
+    def sample(self, e_text: Tensor, e_bps: Tensor, **kwargs) -> SampleOutput:
+        """Same keyword arguments as :func:`~hoflow.sampling.sample_tokens`."""
+        with self._autocast():
+            if self._compiled and self.compile_seconds is None:
+                t0 = time.perf_counter()
+                try:
+                    out = sample_tokens(self.view, e_text, e_bps, **kwargs)
+                except Exception as e:   # noqa: BLE001 - inductor missing a compiler, etc.
+                    self.compile_error = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+                    self._compiled = False
+                    self.head._velocity = self._eager
+                    out = sample_tokens(self.view, e_text, e_bps, **kwargs)
+                if self.device.type == "cuda":
+                    torch.cuda.synchronize(self.device)
+                self.compile_seconds = time.perf_counter() - t0
+            else:
+                out = sample_tokens(self.view, e_text, e_bps, **kwargs)
+        return SampleOutput(out.tokens.float(), out.head_rows, out.backbone_passes,
+                            out.iterations)
+
+
+@torch.no_grad()
+def fast_sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, precision: str = "bf16",
+                       fused: bool = True, **kwargs) -> SampleOutput:
+    """One-shot :class:`FastSampler` call (builds the fused weight copy each time; keep a
+    FastSampler to sample repeatedly). Other keyword arguments as ``sample_tokens``."""
+    return FastSampler(model, precision=precision, fused=fused).sample(e_text, e_bps, **kwargs)

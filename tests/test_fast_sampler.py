@@ -1,0 +1,89 @@
+"""The fast sampling path (hoflow.sampling.fast) against the plain sample_tokens: the fused
+head is the same function, fp32 agrees to rounding, bf16 within a stated tolerance, and the
+lever switches (two-pass CFG, host syncs) change nothing but speed."""
+
+import pytest
+import torch
+from torch import nn
+
+from hoflow.models.flow_config import get_flow_config
+from hoflow.models.mar import FlowModel
+from hoflow.sampling import sample_tokens
+from hoflow.sampling.fast import FastSampler, FusedHeadVelocity, fast_sample_tokens
+
+
+def _model(**over):
+    torch.manual_seed(0)
+    m = FlowModel(get_flow_config("tiny", **over)).eval()
+    # the zero-initialised modulation / output layers would make v = 0: perturb them
+    g = torch.Generator().manual_seed(1)
+    for mod in m.modules():
+        if isinstance(mod, nn.Linear) and not mod.weight.any():
+            with torch.no_grad():
+                mod.weight.copy_(torch.randn(mod.weight.shape, generator=g)
+                                 / mod.in_features ** 0.5)
+                mod.bias.copy_(0.1 * torch.randn(mod.bias.shape, generator=g))
+    return m
+
+
+def _inputs(m, B=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    c = m.cfg
+    return (torch.randn(B, c.text_dim, generator=g), torch.randn(B, c.bps_dim, generator=g),
+            torch.randn(B, c.num_tokens, c.token_dim, generator=g),
+            torch.argsort(torch.rand(B, c.num_tokens, generator=g), dim=1))
+
+
+def _rel_rms(a, b):
+    return float((a - b).pow(2).mean().sqrt() / b.pow(2).mean().sqrt())
+
+
+def test_fused_head_is_the_same_function():
+    m = _model()
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(7, m.cfg.token_dim, generator=g)
+    cond = torch.randn(7, m.cfg.hidden, generator=g)
+    tau = torch.full((7,), 0.3)
+    ref = m.head.velocity(x, tau, cond)
+    assert ref.abs().mean() > 0.1                          # non-trivial field
+    got = FusedHeadVelocity(m.head)(x, tau, cond)
+    torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)
+    # non-uniform tau needs uniform_tau=False, and then matches too
+    tau2 = torch.linspace(0, 1, 7)
+    torch.testing.assert_close(FusedHeadVelocity(m.head, uniform_tau=False)(x, tau2, cond),
+                               m.head.velocity(x, tau2, cond), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("solver,steps", [("euler", 4), ("heun", 3)])
+def test_fast_fp32_matches_sample_tokens(solver, steps):
+    m = _model()
+    e_t, e_b, noise, orders = _inputs(m)
+    kw = dict(iterations=4, cfg=1.5, solver=solver, steps=steps, noise=noise, orders=orders)
+    ref = sample_tokens(m, e_t, e_b, **kw)
+    out = fast_sample_tokens(m, e_t, e_b, precision="fp32", **kw)
+    assert out.head_rows == ref.head_rows
+    assert _rel_rms(out.tokens, ref.tokens) < 1e-4
+    # levers switched off give the same tokens (two-pass CFG, a host read per evaluation)
+    slow = FastSampler(m, precision="fp32", fused=False, cfg_batched=False,
+                       host_sync=True).sample(e_t, e_b, **kw)
+    assert _rel_rms(slow.tokens, ref.tokens) < 1e-4
+
+
+def test_fast_bf16_close_to_fp32():
+    m = _model()
+    e_t, e_b, noise, orders = _inputs(m, B=4, seed=3)
+    kw = dict(iterations=4, cfg=1.5, solver="heun", steps=4, noise=noise, orders=orders)
+    ref = sample_tokens(m, e_t, e_b, **kw)
+    out = FastSampler(m, precision="bf16").sample(e_t, e_b, **kw)
+    assert out.tokens.dtype == torch.float32
+    err = _rel_rms(out.tokens, ref.tokens)
+    assert 0 < err < 0.05, err                 # bf16 has ~3 significant digits
+    # and the bf16 path is deterministic
+    again = FastSampler(m, precision="bf16").sample(e_t, e_b, **kw)
+    torch.testing.assert_close(again.tokens, out.tokens, rtol=0, atol=0)
+
+
+def test_bad_precision_is_input_error():
+    from hoflow.errors import InputError
+    with pytest.raises(InputError, match="precision"):
+        FastSampler(_model(), precision="int8")
