@@ -267,6 +267,10 @@ def test_overwrite_and_bad_root(tmp_path, capsys):
     empty.mkdir()
     assert _prepare(empty, tmp_path / "s3") == 2
     assert "no .npz files" in capsys.readouterr().err
+    argv = ["data", "prepare", "--dataset", "graspxl", "--root", str(empty), "--out",
+            str(tmp_path / "s4")]
+    assert main(argv) == 2 and not (tmp_path / "s4").exists()  # no store skeleton left
+    assert "mano_dataset_1" in capsys.readouterr().err
     with pytest.raises(OutputExistsError):
         StoreWriter(out, dataset="test", frames=F)
     with pytest.raises(InputError, match="frames"):  # resume with a different layout

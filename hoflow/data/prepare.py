@@ -31,6 +31,7 @@ import itertools
 import json
 import multiprocessing as mp
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Iterator
@@ -305,6 +306,7 @@ def run(args: argparse.Namespace) -> int:
                   "command": "hoflow data prepare " + " ".join(sys.argv[3:] if sys.argv[1:3] == [
                       "data", "prepare"] else sys.argv[1:]),
                   "options": _options(args, splits)}
+    fresh = not out.exists() or (out.is_dir() and not any(out.iterdir())) or args.force
     writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
                          force=args.force, resume=args.resume, provenance=provenance,
                          bps_fn=False if args.no_bps else None,
@@ -325,6 +327,8 @@ def run(args: argparse.Namespace) -> int:
             writer.flush(split)
     except BaseException:
         writer.abort()  # the committed shards stay; --resume continues after them
+        if fresh and not writer.info["shards"]:  # nothing worth resuming: leave no skeleton
+            shutil.rmtree(out, ignore_errors=True)
         raise
     writer.close()
     print(f"wrote {out}: {_summary(writer.info)}")
