@@ -186,6 +186,8 @@ def test_limits_and_pose_helpers(right):
                  right.flexion_pose(torch.linspace(0, 1, 5))):
         p = pose.reshape(-1, 15, 3)
         assert ((p >= lim[..., 0] - 1e-9) & (p <= lim[..., 1] + 1e-9)).all()
+    mean = torch.tensor(HANDS_MEAN).reshape(15, 3)        # real data's mean pose is plausible
+    assert ((mean >= lim[..., 0]) & (mean <= lim[..., 1])).all()
     assert torch.count_nonzero(right.flexion_pose(0.0)) == 0
     assert right.flexion_pose(1.0).shape == (45,)
     wide = right.random_pose(256, torch.Generator().manual_seed(2), within_limits=False)

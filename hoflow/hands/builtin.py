@@ -29,7 +29,8 @@ fingers, so thumb flexion brings the thumb pad toward the index / middle pads. A
 (:meth:`BuiltinHand.local_to_pose`); ``local_ranges`` (15,3,2) are the anatomical ranges of
 those local angles and ``joint_limits`` (15,3,2) is the exact axis-aligned box they span in
 absolute axis-angle components (flexion ~[-0.3, 1.5] MCP, [-0.1, 1.65] PIP, [-0.15, 1.25] DIP;
-abduction up to +-0.3 at the MCPs; the thumb's ranges are wider). To "close each finger along
+abduction up to +-0.3 at the MCPs; the thumb's ranges are wider; MANO's ``hands_mean`` lies
+inside). To "close each finger along
 its joint limits", scale the flexion component toward ``local_ranges[:, 2, 1]``
 (:meth:`BuiltinHand.flexion_pose` does this for a fist).
 

@@ -344,13 +344,15 @@ def fingertip_vertices(v: np.ndarray, sk: dict) -> np.ndarray:
 
 
 # Local ranges (radians) of (twist, abduction, flexion) per joint, about the joint's local axes
-# (``design_skeleton()['axes']``). Rows follow MANO order of joints 1..15.
-_MCP = ((-0.15, 0.15), (-0.30, 0.30), (-0.30, 1.50))
-_PIP = ((-0.08, 0.08), (-0.08, 0.08), (-0.10, 1.65))
-_DIP = ((-0.08, 0.08), (-0.06, 0.06), (-0.15, 1.25))
-_THUMB = (((-0.30, 0.60), (-0.60, 0.40), (-0.40, 0.70)),   # CMC: pronation, abd., flexion
-          ((-0.15, 0.15), (-0.25, 0.25), (-0.30, 0.90)),   # MCP
-          ((-0.12, 0.12), (-0.20, 0.20), (-0.30, 1.20)))   # IP
+# (``design_skeleton()['axes']``). Rows follow MANO order of joints 1..15. Flexion follows
+# anatomical ranges; twist / abduction are as tight as possible while still containing MANO's
+# mean hand pose (``hands_mean``), whose distal twists reach -0.35 rad.
+_MCP = ((-0.40, 0.20), (-0.30, 0.30), (-0.30, 1.50))
+_PIP = ((-0.30, 0.15), (-0.10, 0.10), (-0.10, 1.65))
+_DIP = ((-0.40, 0.15), (-0.12, 0.18), (-0.15, 1.25))
+_THUMB = (((-0.30, 0.60), (-0.60, 0.40), (-0.40, 0.85)),   # CMC: pronation, abd., flexion
+          ((-0.35, 0.15), (-0.35, 0.25), (-0.40, 0.90)),   # MCP
+          ((-0.12, 0.20), (-0.20, 0.45), (-0.30, 1.20)))   # IP
 LOCAL_RANGES = np.array([_MCP, _PIP, _DIP] * 4 + list(_THUMB))  # (15,3,2)
 
 
