@@ -86,27 +86,42 @@
     return { d, group, obj, hands, frame: -1 };
   }
 
-  function showFrame(s, f, contactOn) {
+  // Pose at fractional frame ft = t * fps: hand vertices blend linearly between frames f and
+  // f+1, the object pose by slerp / lerp of its rotation / translation (stays rigid); contact
+  // colours come from the nearest frame. Paused on an exact frame, it shows that frame as is.
+  const _pa = new THREE.Vector3(), _pb = new THREE.Vector3(), _qa = new THREE.Quaternion(),
+    _qb = new THREE.Quaternion(), _sa = new THREE.Vector3(), _ma = new THREE.Matrix4(),
+    _mb = new THREE.Matrix4();
+  function showFrame(s, ft, contactOn) {
     const n = s.d.meta.n;
-    f = Math.max(0, Math.min(n - 1, f));
-    if (s.frame !== f) {
-      s.obj.matrix.fromArray(s.d.objPose, 16 * f);
+    ft = Math.max(0, Math.min(n - 1, ft));
+    const f = Math.floor(ft), a = ft - f, g1 = Math.min(n - 1, f + 1);
+    const near = a < 0.5 ? f : g1, key = ft;
+    if (s.frame !== key) {
+      if (a < 1e-6) s.obj.matrix.fromArray(s.d.objPose, 16 * f);
+      else {
+        _ma.fromArray(s.d.objPose, 16 * f).decompose(_pa, _qa, _sa);
+        _mb.fromArray(s.d.objPose, 16 * g1).decompose(_pb, _qb, _sa);
+        s.obj.matrix.compose(_pa.lerp(_pb, a), _qa.slerp(_qb, a), _sa.set(1, 1, 1));
+      }
       s.obj.matrixWorldNeedsUpdate = true;
-      s.frame = f;
+      s.frame = key;
     }
     for (const h of s.hands) {
-      if (h.frame === f && h.contactOn === contactOn) continue;
-      const nv = h.data.nv, g = h.mesh.geometry;
-      g.attributes.position.array.set(h.data.positions.subarray(f * nv * 3, (f + 1) * nv * 3));
+      if (h.frame === key && h.contactOn === contactOn) continue;
+      const nv = h.data.nv, g = h.mesh.geometry, P = h.data.positions;
+      const pos = g.attributes.position.array, o0 = f * nv * 3, o1 = g1 * nv * 3;
+      if (a < 1e-6) pos.set(P.subarray(o0, o0 + nv * 3));
+      else for (let i = 0; i < nv * 3; i++) pos[i] = P[o0 + i] + a * (P[o1 + i] - P[o0 + i]);
       const col = g.attributes.color.array, bits = h.data.contact;
       for (let i = 0; i < nv; i++) {
-        const j = f * nv + i;
+        const j = near * nv + i;
         const c = contactOn && ((bits[j >> 3] >> (7 - (j & 7))) & 1) ? CONTACT : SKIN;
         col[3 * i] = c.r; col[3 * i + 1] = c.g; col[3 * i + 2] = c.b;
       }
       g.attributes.position.needsUpdate = true; g.attributes.color.needsUpdate = true;
       g.computeVertexNormals();
-      h.frame = f; h.contactOn = contactOn;
+      h.frame = key; h.contactOn = contactOn;
     }
   }
 
@@ -251,7 +266,7 @@
     }
     function draw() {
       if (t > duration) t = playing ? t % duration : duration;
-      for (const s of samples) showFrame(s, Math.floor(t * s.d.meta.fps + 1e-6), contactBox.checked);
+      for (const s of samples) showFrame(s, t * s.d.meta.fps, contactBox.checked);
       scrub.value = Math.round(1000 * t / duration);
       const f = Math.min(payload.samples[sel].n - 1, Math.floor(t * payload.samples[sel].fps + 1e-6));
       timeEl.textContent = `${t.toFixed(2)} / ${duration.toFixed(2)} s · frame ${f + 1}`;
