@@ -273,6 +273,10 @@ def test_overwrite_and_bad_root(tmp_path, capsys):
     assert "mano_dataset_1" in capsys.readouterr().err
     with pytest.raises(OutputExistsError):
         StoreWriter(out, dataset="test", frames=F)
+    (out / ".lock").write_text(str(os.getppid()))  # a live process "is writing" this store
+    with pytest.raises(InputError, match="holds"):
+        StoreWriter(out, dataset="synthetic", frames=F, shard_size=2, resume=True)
+    (out / ".lock").unlink()
     with pytest.raises(InputError, match="frames"):  # resume with a different layout
         StoreWriter(out, dataset="synthetic", frames=F + 1, shard_size=2, resume=True)
 
@@ -478,6 +482,8 @@ main({args!r})
     assert any(p.name.startswith(".tmp-shard-00001") for p in split_dir.iterdir())
     st = Store(tmp_path / "killed")  # readers see the committed shard only
     assert len(st.split("train")) == 2 and [s["count"] for s in st.info["shards"]] == [2]
+    assert (tmp_path / "killed" / ".lock").is_file()  # stale: its writer is dead
     assert _prepare(root, tmp_path / "killed", "--resume") == 0
     assert not any(p.name.startswith(".tmp-") for p in split_dir.iterdir())
+    assert not (tmp_path / "killed" / ".lock").exists()
     _assert_same_store(tmp_path / "full", tmp_path / "killed")

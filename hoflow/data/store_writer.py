@@ -9,6 +9,7 @@ visible partial shard.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -25,6 +26,8 @@ from hoflow.data.store import (FORMAT, FORMAT_VERSION, OBJECT_POINTS, SIDES, fie
                                object_dtype, pad_frames, read_info, record_dtype)
 from hoflow.errors import InputError, OutputExistsError
 from hoflow.utils.io import atomic_write_text
+
+LOCK = ".lock"
 
 
 @dataclass
@@ -152,10 +155,14 @@ class StoreWriter:
                 if self.info.get(k) != v:
                     raise InputError(self.path / "store.json", k, f"{v!r} to resume this store",
                                      got=repr(self.info.get(k)))
+            self._lock()
             self._remove_unregistered()
             self._load_tables()
             return
+        if (self.path / LOCK).is_file():
+            _check_lock(self.path)  # never --force over a live writer
         self._prepare_empty_dir(force)
+        self._lock()
         self.info = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "status": "writing",
             "dataset": dataset, "frames": frames, "shard_size": shard_size,
@@ -172,6 +179,20 @@ class StoreWriter:
         self._commit_info()
 
     # -- setup ----------------------------------------------------------------------------
+    def _lock(self) -> None:
+        """One writer per store: ``STORE/.lock`` holds the writer's pid (stale ones reclaimed)."""
+        _check_lock(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / LOCK, "w") as f:
+            f.write(str(os.getpid()))
+        self._locked = True
+
+    def _unlock(self) -> None:
+        if getattr(self, "_locked", False):
+            with contextlib.suppress(FileNotFoundError):
+                (self.path / LOCK).unlink()
+            self._locked = False
+
     def _prepare_empty_dir(self, force: bool) -> None:
         p = self.path
         if p.exists() and (not p.is_dir() or any(p.iterdir())):
@@ -265,11 +286,12 @@ class StoreWriter:
         return self._pending[split]
 
     def abort(self) -> None:
-        """Drop every pending (uncommitted) shard and its temp folder."""
+        """Drop every pending (uncommitted) shard and its temp folder; release the lock."""
         for pend in self._pending.values():
             pend["rows"] = None
             shutil.rmtree(pend["tmp"], ignore_errors=True)
         self._pending = {}
+        self._unlock()
 
     def flush(self, split: str) -> None:
         """Commit the pending sequences of ``split`` as one shard (no-op when none)."""
@@ -386,6 +408,25 @@ class StoreWriter:
         if complete:
             self.info["status"] = "complete"
         self._commit_info()
+        self._unlock()
+
+
+def _check_lock(path: Path) -> None:
+    """Raise if another live process holds ``path/.lock`` (same machine; pid check)."""
+    try:
+        pid = int((path / LOCK).read_text().strip() or 0)
+    except (FileNotFoundError, ValueError):
+        return
+    if pid and pid != os.getpid():
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return  # stale: that writer died (e.g. killed); safe to take over
+        except PermissionError:
+            pass
+        raise InputError(path, None, "a store no other process is writing",
+                         got=f"process {pid} holds {path / LOCK} (wait, or remove the file "
+                         "if that process is not a hoflow writer)")
 
 
 def _source(rec: dict) -> str:
