@@ -104,7 +104,8 @@ class PointNetConfig:
 
     Radii are FRACTIONS of the object's bounding radius (max distance of its canonical points
     from their centroid), not metres: objects span 3-25 cm, so one metric radius would make
-    neighbourhoods empty on a small object and cover all of a large one.
+    neighbourhoods empty on a small object and cover all of a large one. This mirrors
+    PointNet++'s own setting (shapes normalised to the unit sphere, radii 0.2 / 0.4).
     """
 
     sa_npoints: tuple[int, ...] = (512, 128, 32)        # centroids per SA layer (FPS)

@@ -202,7 +202,7 @@ def _mlp(widths: list[int]) -> nn.Sequential:
     """ReLU after each Linear widths[0]->widths[1]->...; the input is already activated."""
     layers: list[nn.Module] = []
     for i in range(len(widths) - 1):
-        layers += [nn.Linear(widths[i], widths[i + 1]), nn.ReLU()]
+        layers += [nn.Linear(widths[i], widths[i + 1]), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
 
 
@@ -233,17 +233,27 @@ class SetAbstraction(nn.Module):
                 nidx: Tensor) -> tuple[Tensor, Tensor]:
         """Factored form. xyz (B,P,3) canonical positions of this level's input points;
         descriptors x = M p + c with M (B,F,57,3), c (B,F,57) (never materialised); feat
-        (B,F,P,C) or None; cidx (B,S), nidx (B,S,K). -> (centre xyz (B,S,3), (B,F,S,C_out))."""
+        (B,F,P,C) or None; cidx (B,S), nidx (B,S,K). -> (centre xyz (B,S,3), (B,F,S,C_out)).
+
+        Grouped activations use the layout (B,S,K,F,C): the big product then comes out of one
+        bmm without a permuting copy, and frames share the ball indices."""
+        B, F = M.shape[:2]
+        S, K = nidx.shape[1:]
         Wa, Wc = self.point_in.weight[:, :POINT_DIM], self.centre_in.weight
-        A = Wa @ M                                                 # (B,F,C1,3)
-        Cm = Wc @ M
-        d = c @ (Wa - Wc).T + self.point_in.bias                   # (B,F,C1)
-        p_n, p_c = _gather_xyz(xyz, nidx), _gather_xyz(xyz, cidx)  # frame-independent
-        h = (torch.einsum("bskj,bfcj->bfskc", p_n, A)
-             - torch.einsum("bsj,bfcj->bfsc", p_c, Cm)[..., None, :] + d[:, :, None, None])
+        C1 = Wa.shape[0]
+        A = (Wa @ M).permute(0, 3, 1, 2).reshape(B, 3, F * C1)        # (B,3,F*C1)
+        p_n, p_c = _gather_xyz(xyz, nidx), _gather_xyz(xyz, cidx)      # frame-independent
+        # per (frame, centre) offset: (W_a - W_c) c + b - (W_c M) p_c     (B,F,S,C1), small
+        e = (c @ (Wa - Wc).T + self.point_in.bias)[:, :, None] \
+            - torch.einsum("bsj,bfcj->bfsc", p_c, Wc @ M)
+        h = torch.bmm(p_n.reshape(B, S * K, 3), A).view(B, S, K, F, C1) \
+            + e.permute(0, 2, 1, 3)[:, :, None]
         if feat is not None:
-            h = h + gather_points(feat @ self.point_in.weight[:, POINT_DIM:].T, nidx)
-        return p_c, self._finish(h)
+            u = (feat @ self.point_in.weight[:, POINT_DIM:].T).permute(0, 2, 1, 3)  # (B,P,F,C1)
+            idx = nidx.reshape(B, S * K, 1, 1).expand(-1, -1, F, C1)
+            h = h + torch.gather(u, 1, idx).view(B, S, K, F, C1)
+        h = self.rest(torch.relu_(h)).max(dim=2).values                 # (B,S,F,C_out)
+        return p_c, self.norm(h.transpose(1, 2))
 
     def forward_explicit(self, x: Tensor, feat: Tensor | None, cidx: Tensor, nidx: Tensor
                          ) -> tuple[Tensor, Tensor]:

@@ -10,6 +10,12 @@ Shapes: B sequences, N frames (N % 4 == 0), L = N/4 latent steps, Z = ``cfg.late
     z = mu + exp(logvar/2) * eps
     object decoder: z_o -> (B,N,9);  hand decoder: [z_h, stopgrad(z_o)] -> (B,N,99)
 
+The hand decoder predicts its translation relative to the object's, so the decoded hand is
+placed by the decoded object motion (world transl = transl_rel + decoded t_o,
+:func:`hoflow.models.features.params_from_targets`): our reading of the paper's "the hand
+decoder predicts the hand motion conditioned on the generated latents and the decoded
+object motion".
+
 One right hand per sequence: the paper mirrors left-hand data into right-hand data and the VAE
 encodes one right hand at a time (the flow stage duplicates / mirrors latents per hand), so a
 left hand must be mirrored to a right one by the data layer before it reaches this model.
