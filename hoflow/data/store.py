@@ -9,6 +9,7 @@ Layout::
 
     STORE/
       store.json                        the only source of truth (rewritten atomically)
+      .lock                             pid of the writer while one runs (one writer per store)
       splits/<split>/shard-00000/       one folder per shard (``shard_size`` sequences, the
         records.npy                     split's last one shorter): ONE structured array
                                         (count,) holding every per-sequence field below, so a
