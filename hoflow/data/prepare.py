@@ -303,8 +303,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{out}: already complete ({_summary(info)}); nothing to resume")
             return 0
     provenance = {"source_root": args.root, "hoflow_version": __version__,
-                  "command": "hoflow data prepare " + " ".join(sys.argv[3:] if sys.argv[1:3] == [
-                      "data", "prepare"] else sys.argv[1:]),
+                  "command": _command(args, frames),
                   "options": _options(args, splits)}
     fresh = not out.exists() or (out.is_dir() and not any(out.iterdir())) or args.force
     writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
@@ -333,6 +332,19 @@ def run(args: argparse.Namespace) -> int:
     writer.close()
     print(f"wrote {out}: {_summary(writer.info)}")
     return 0
+
+
+def _command(args, frames: int) -> str:
+    """The equivalent command line (for provenance), rebuilt from the parsed options."""
+    import shlex
+    parts = ["hoflow", "data", "prepare", "--dataset", args.dataset, "--root", args.root,
+             "--out", str(args.out), "--frames", str(frames), "--shard-size", str(args.shard_size),
+             "--splits", args.splits, "--hands", args.hands]
+    if args.dataset == "synthetic":
+        parts += ["--held-out-objects", str(args.held_out_objects)]
+    parts += (["--limit", str(args.limit)] if args.limit is not None else []) + \
+        (["--no-bps"] if args.no_bps else []) + [x for o in args.opt for x in ("--opt", o)]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def _options(args, splits: list[str]) -> dict:
