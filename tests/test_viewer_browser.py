@@ -9,6 +9,7 @@ two screenshots differ (the motion is animated).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -48,10 +49,12 @@ def test_viewer_renders_in_headless_chromium(tmp_path):
     from test_viz import make_sequence
 
     from hoflow.viz import write_viewer
+    from hoflow.viz.scene import build_scene
 
     hand = load_hand("mano", mano_dir=str(write_fake_mano_dir(tmp_path / "mano", seed=3)))
     seqs = [make_sequence(hand, seed=0), make_sequence(hand, seed=1)]
     page = write_viewer(seqs, tmp_path / "page.html", hand=hand)
+    scene_v = build_scene(seqs[0], hand=hand).hands[0].vertices
     shots = {}
     for q in ("?t=0.1", "?t=1.0"):
         png = tmp_path / f"shot_{q[3:]}.png"
@@ -59,6 +62,10 @@ def test_viewer_renders_in_headless_chromium(tmp_path):
         console = _console(err)
         status = [ln for ln in console if "hoflow-status:" in ln]
         assert any("hoflow-status: ok samples=2" in ln for ln in status), (q, console[-5:])
+        # the page's own decoder reproduces the data: last-frame vertex 0 of the first hand
+        check = re.search(r"check=([-0-9.e]+),([-0-9.e]+),([-0-9.e]+)", " ".join(status))
+        ref = scene_v[-1, 0]
+        assert check and np.allclose([float(c) for c in check.groups()], ref, atol=5e-5), status
         bad = [ln for ln in console if "Uncaught" in ln or "hoflow-status: error" in ln]
         assert not bad, bad
         img = iio.imread(png)[..., :3].astype(int)

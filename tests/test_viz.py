@@ -134,9 +134,12 @@ def test_viewer_page_is_self_contained_and_decodes_to_the_scene(tmp_path, seq, s
     p = _payload(page)
     assert [s["title"] for s in p["samples"]] == ["a", "b"]
     s, h = p["samples"][0], p["samples"][0]["hands"][0]
-    # independent decoder: prefix sum of uint16 deltas mod 2^16, then lo + q * scale
-    q = _gunzip(h["verts"], "<u2").reshape(s["n"], h["nv"], 3)
-    q = np.cumsum(q.astype(np.int64), axis=0) % 65536
+    # independent decoder: byte planes -> zigzag codes -> signed deltas, prefix sum over
+    # frames mod 2^16, then lo + q * scale
+    planes = _gunzip(h["verts"], np.uint8).astype(np.int64)
+    u = planes[: len(planes) // 2] + 256 * planes[len(planes) // 2:]
+    delta = np.where(u % 2 == 1, -(u + 1) // 2, u // 2)
+    q = np.cumsum(delta.reshape(s["n"], h["nv"], 3), axis=0) % 65536
     pos = np.array(s["lo"]) + q * np.array(s["scale"])
     step = np.array(s["scale"])
     assert (np.abs(pos - scene.hands[0].vertices) <= step / 2 + 1e-6).all()

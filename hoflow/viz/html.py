@@ -6,9 +6,10 @@ three.js bundle (``hoflow/assets/viewer/three.bundle.min.js``, built from the np
 
 Payload encoding (compact: a 160-frame one-hand sample is a few hundred kB):
 
-* hand vertices (N,V,3): quantised to uint16 over the sample's world bounding box (step
-  extent / 65535, ~15 um for a 1 m box), delta-coded frame to frame (mod 2^16; smooth motion
-  gives small deltas that compress well), gzip, base64;
+* hand vertices (N,V,3): quantised to uint16 from the sample's bounding-box minimum with a
+  step of max(extent / 65535, 0.05 mm) per axis (invisible, and it halves the page), delta-coded
+  frame to frame (mod 2^16), zigzag-mapped (small +-deltas -> small codes), split into a
+  low-byte plane followed by a high-byte plane (mostly zeros), gzip, base64;
 * contact flags (N,V) bool: ``np.packbits`` (MSB first), gzip, base64;
 * object: canonical float32 vertices and uint32 faces, per-frame column-major float32 4x4
   world-from-object poses (three.js ``Matrix4.fromArray`` order), each gzip + base64.
@@ -38,6 +39,7 @@ from hoflow.viz.scene import CONTACT_THRESHOLD, Scene, build_scene, load_sequenc
 __all__ = ["write_viewer", "viewer_html", "encode_scene", "quantise_frames"]
 
 ASSET_DIR = "assets/viewer"
+QUANT_STEP = 5e-5  # metres: smallest hand-vertex quantisation step in the page
 
 
 # --------------------------------------------------------------------------- encoding
@@ -59,18 +61,29 @@ def quantise_frames(vertices: np.ndarray, lo: np.ndarray, scale: np.ndarray) -> 
     return d.astype("<u2")
 
 
+def zigzag_planes(deltas: np.ndarray) -> np.ndarray:
+    """uint16 wrapped deltas -> uint8 [all low bytes, all high bytes] of their zigzag codes.
+
+    Zigzag of the int16 reading x: (x << 1) ^ (x >> 15), so -1 -> 1, 1 -> 2, -2 -> 3 ...
+    Decoding: u -> (u >> 1) ^ -(u & 1), then add to the previous frame mod 2^16.
+    """
+    x = deltas.astype(np.uint16).view(np.int16).astype(np.int32).reshape(-1)
+    z = ((x << 1) ^ (x >> 31)).astype(np.uint16)
+    return np.concatenate([(z & 0xFF).astype(np.uint8), (z >> 8).astype(np.uint8)])
+
+
 def encode_scene(scene: Scene) -> dict:
     """JSON-ready dict of one sample (see the module docstring for the encoding)."""
     bounds = scene.bounds().astype(np.float64)
     lo = bounds[0]
-    scale = np.maximum((bounds[1] - bounds[0]) / 65535.0, 1e-9)
+    scale = np.maximum((bounds[1] - bounds[0]) / 65535.0, QUANT_STEP)
     n = scene.num_frames
     hands = []
     for h in scene.hands:
         hands.append({
             "side": h.side, "nv": int(h.vertices.shape[1]),
             "faces": _b64gz(h.faces.astype("<u4")),
-            "verts": _b64gz(quantise_frames(h.vertices, lo, scale)),
+            "verts": _b64gz(zigzag_planes(quantise_frames(h.vertices, lo, scale))),
             "contact": _b64gz(np.packbits(h.contact.reshape(-1))),
             "contact_fraction": float(h.contact.any(axis=1).mean()) if n else 0.0,
         })

@@ -1,7 +1,7 @@
 // hoflow motion viewer: plain script over the vendored three.js bundle (global THREE).
 // Reads the JSON payload in the script element #hoflow-data, written by hoflow/viz/html.py:
 //   hand vertices: uint16 quantised over the sample's bounding box, delta-coded over frames,
-//   gzip, base64; contact: packbits (MSB first) of (N,V) flags; object: canonical float32 mesh
+//   zigzag codes split into low / high byte planes, gzip, base64; contact: packbits (MSB first) of (N,V) flags; object: canonical float32 mesh
 //   + per-frame column-major 4x4 world-from-object poses.
 // Test hooks: ?t=SECONDS or #t=SECONDS (start paused there), ?sample=K, window.hoflowSeek(t),
 // window.hoflowReady = true once the first frame is drawn; a status line goes to #status and
@@ -29,8 +29,13 @@
   }
   async function decodeHand(h, sample) {
     const n = sample.n, k = h.nv * 3;
-    const q = new Uint16Array(await gunzip(h.verts));
-    for (let f = 1; f < n; f++) {           // undo the frame-to-frame delta (mod 2^16)
+    const planes = new Uint8Array(await gunzip(h.verts)), m = planes.length / 2;
+    const q = new Uint16Array(m);
+    for (let i = 0; i < m; i++) {              // zigzag code -> signed delta
+      const u = planes[i] | (planes[m + i] << 8);
+      q[i] = (u >>> 1) ^ -(u & 1);
+    }
+    for (let f = 1; f < n; f++) {              // undo the frame-to-frame delta (mod 2^16)
       const a = f * k, b = a - k;
       for (let i = 0; i < k; i++) q[a + i] = (q[a + i] + q[b + i]) & 0xffff;
     }
@@ -293,7 +298,10 @@
 
     layout(allBox.checked, sel); resize(); frameCamera(allBox.checked); updateTitle(); draw();
     window.hoflowReady = true;
-    setStatus(`ok samples=${samples.length} frames=${payload.samples.map((s) => s.n).join(",")} t=${t.toFixed(2)}`, false);
+    // decode check for tests: sample 0, first hand, last frame, vertex 0 (world metres)
+    const h0 = decoded[0].hands[0], lastF = decoded[0].meta.n - 1;
+    const check = h0 ? Array.from(h0.positions.subarray(lastF * h0.nv * 3, lastF * h0.nv * 3 + 3)).map((x) => x.toFixed(5)).join(",") : "none";
+    setStatus(`ok samples=${samples.length} frames=${payload.samples.map((s) => s.n).join(",")} t=${t.toFixed(2)} check=${check}`, false);
     requestAnimationFrame(loop);
   }
   main().catch((e) => setStatus("error: " + (e && e.message || e), true));
