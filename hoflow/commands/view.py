@@ -50,5 +50,5 @@ def run(args: argparse.Namespace) -> int:
                         contact_threshold=args.contact_threshold, up_axis=args.up)
     size = path.stat().st_size / 1e6
     print(f"wrote {path} ({len(args.motions)} sample{'s' * (len(args.motions) > 1)}, "
-          f"{size:.2f} MB, {time.perf_counter() - t0:.1f} s); open it in a browser")
+          f"{size:.2f} MB, {time.perf_counter() - t0:.1f} s); open {path.resolve().as_uri()}")
     return 0

@@ -134,8 +134,8 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
     r_acc = blob.add(_quaternions(sc.object_pose[:, :3, :3]), "VEC4")
     for path, acc in (("translation", t_acc), ("rotation", r_acc)):
         samplers.append(G.AnimationSampler(input=times, output=acc, interpolation="LINEAR"))
-        channels.append(G.AnimationChannel(sampler=len(samplers) - 1,
-                                           target=G.AnimationChannelTarget(node=obj_node, path=path)))
+        target = G.AnimationChannelTarget(node=obj_node, path=path)
+        channels.append(G.AnimationChannel(sampler=len(samplers) - 1, target=target))
 
     # hands: frame-0 mesh + one morph target per later frame, one-hot weights over time
     for h in sc.hands:
@@ -154,8 +154,9 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
             w[np.arange(1, n), np.arange(n - 1)] = 1.0
             acc = blob.add(w.reshape(-1), "SCALAR")
             samplers.append(G.AnimationSampler(input=times, output=acc, interpolation="LINEAR"))
-            channels.append(G.AnimationChannel(sampler=len(samplers) - 1, target=G.AnimationChannelTarget(
-                node=len(gl.nodes), path="weights")))  # +1 below: the root is node 0
+            # node index len(gl.nodes): this hand's index once the root is inserted at 0
+            target = G.AnimationChannelTarget(node=len(gl.nodes), path="weights")
+            channels.append(G.AnimationChannel(sampler=len(samplers) - 1, target=target))
 
     children = list(range(1, len(gl.nodes) + 1))
     gl.nodes.insert(0, G.Node(name="hoflow_root", rotation=up_to_y_quaternion(sc.up_axis),
@@ -173,6 +174,12 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
 
 
 # --------------------------------------------------------------------------- OBJ sequence
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
 
 def _obj_text(parts: list[tuple[str, np.ndarray, np.ndarray]], header: str) -> str:
     lines, off = [header], 1
@@ -215,6 +222,7 @@ def export_obj_sequence(sequence, out_dir, force: bool = False, hand="builtin",
         if out.exists():  # force: move the old folder aside, swap, then delete it
             old = out.parent / f".tmp-old-{uuid.uuid4().hex[:8]}-{out.name}"
             os.replace(out, old)
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; use the user's default
         os.replace(tmp, out)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)

@@ -91,7 +91,8 @@ def encode_scene(scene: Scene) -> dict:
     return {
         "title": scene.title, "text": scene.text, "object_name": scene.object_name,
         "fps": scene.fps, "n": n, "up": scene.up_axis,
-        "bounds": bounds.tolist(), "focus": scene.focus_bounds().tolist(), "lo": lo.tolist(), "scale": scale.tolist(),
+        "bounds": bounds.tolist(), "focus": scene.focus_bounds().tolist(),
+        "lo": lo.tolist(), "scale": scale.tolist(),
         "hands": hands,
         "object": {"verts": _b64gz(scene.object_vertices.astype("<f4")),
                    "faces": _b64gz(scene.object_faces.astype("<u4")),
@@ -142,7 +143,7 @@ _BODY = """
 <span class="sw" style="background:#e3262b"></span>contact
 <span class="sw" style="background:#7fa6cf"></span>object</div>
 <div id="bar">
-  <button id="play" title="play / pause (space)">&#10074;&#10074;</button>
+  <button id="play" title="play / pause (space; arrow keys step frames)">&#10074;&#10074;</button>
   <input id="scrub" type="range" min="0" max="1000" step="1" value="0" aria-label="time">
   <span id="time"></span>
   <label>speed <select id="speed"><option value="0.25">0.25x</option><option value="0.5">0.5x

@@ -102,6 +102,7 @@ class Scene:
         return np.stack([allp.min(0) - pad, allp.max(0) + pad])
 
     def up_index(self) -> int:
+        """Index (0, 1, 2) of the up axis."""
         return UP_AXES.index(self.up_axis)
 
 

@@ -28,7 +28,8 @@ import numpy as np
 from hoflow.errors import InputError
 from hoflow.viz.scene import CONTACT_THRESHOLD, Scene, build_scene, load_sequences
 
-__all__ = ["render_video", "render_frames", "render_frame", "prepare_view", "parse_camera", "CAMERA_PRESETS"]
+__all__ = ["render_video", "render_frames", "render_frame", "prepare_view", "parse_camera",
+           "CAMERA_PRESETS"]
 
 CAMERA_PRESETS = {  # name -> (azimuth deg, elevation deg, distance m or None)
     "front": (-90.0, 20.0, None), "side": (0.0, 20.0, None), "top": (-90.0, 85.0, None),
@@ -168,7 +169,8 @@ def _rasterise(scr, invz, col, tris, img, zbuf):
 def _ground(scene, R, eye, f, W, H, level, dist, img, zbuf):
     """Ray-cast the ground plane (a 10 cm grid) into img/zbuf where nothing is closer."""
     ys, xs = np.mgrid[0:H, 0:W]
-    dirs_cam = np.stack([(xs + 0.5 - W / 2) / f, -(ys + 0.5 - H / 2) / f, np.ones_like(xs, float)], -1)
+    dirs_cam = np.stack([(xs + 0.5 - W / 2) / f, -(ys + 0.5 - H / 2) / f,
+                         np.ones_like(xs, float)], -1)
     dirs = dirs_cam @ R                                  # camera -> world directions
     u = scene.up_index()
     denom = dirs[..., u]

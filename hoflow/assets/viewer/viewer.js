@@ -292,6 +292,10 @@
     contactBox.onchange = () => draw();
     window.addEventListener("keydown", (e) => {
       if (e.code === "Space") { playing = !playing; last = null; e.preventDefault(); }
+      if (e.code === "ArrowRight" || e.code === "ArrowLeft") {   // step one frame
+        const fps = payload.samples[sel].fps, f = Math.round(t * fps) + (e.code === "ArrowRight" ? 1 : -1);
+        playing = false; t = Math.max(0, f / fps); draw(); e.preventDefault();
+      }
     });
     window.addEventListener("resize", () => { resize(); draw(); });
     window.hoflowSeek = (sec) => { playing = false; t = Math.max(0, +sec); draw(); return t; };
