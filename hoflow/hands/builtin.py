@@ -221,7 +221,21 @@ class BuiltinHand(HandModel):
         return HandOutput(vertices=verts, joints=posed_joints, keypoints=keypoints,
                           joint_transforms=world_from_joint)
 
-    def shaped_rest(self, betas: Tensor | None, batch: int) -> tuple[Tensor, Tensor]:
+    def kinematics(self, global_orient: Tensor, hand_pose: Tensor, transl: Tensor | None = None,
+                   betas: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """(joints (B,16,3), joint_transforms (B,16,4,4)) as :meth:`forward`, without skinning
+        the 1,102 vertices (the VAE's features need only the joint frames)."""
+        batch = self._check(global_orient, hand_pose, transl, betas)
+        pose = torch.cat([global_orient.reshape(batch, 1, 3), hand_pose.reshape(batch, 15, 3)],
+                         dim=1).to(self.rest_vertices.dtype)
+        _, joints = self.shaped_rest(betas, batch, joints_only=True)
+        world_from_joint, _ = forward_kinematics(axis_angle_to_matrix(pose), joints, self.parents)
+        if transl is not None:
+            world_from_joint = translate_transforms(world_from_joint, transl.to(joints.dtype))
+        return world_from_joint[:, :, :3, 3], world_from_joint
+
+    def shaped_rest(self, betas: Tensor | None, batch: int,
+                    joints_only: bool = False) -> tuple[Tensor | None, Tensor]:
         """(B,V,3) rest vertices and (B,16,3) rest joints for ``betas`` (None = template).
 
         Each joint j gets a linear map A_j = s * (I + (l - 1) d_j d_j^T) (s = global scale,
@@ -231,7 +245,7 @@ class BuiltinHand(HandModel):
         """
         v0, j0 = self.rest_vertices, self.rest_joints
         if betas is None:
-            return v0.expand(batch, -1, -1), j0.expand(batch, -1, -1)
+            return (None if joints_only else v0.expand(batch, -1, -1)), j0.expand(batch, -1, -1)
         betas = betas.to(v0.dtype)
         scale = (1.0 + SHAPE_STEP * betas[:, 0]).clamp_min(0.5)            # (B,)
         length = (1.0 + SHAPE_STEP * betas[:, 1]).clamp_min(0.5)           # (B,)
@@ -251,6 +265,8 @@ class BuiltinHand(HandModel):
             maps.append(a)
         A = torch.stack(maps, 1)                                           # (B,16,3,3)
         J = torch.stack(shaped, 1)                                         # (B,16,3)
+        if joints_only:
+            return None, J
         # sum_j w_j (J'_j + A_j (v - J_j)) = (sum_j w_j A_j) v + sum_j w_j (J'_j - A_j J_j):
         # blend 3x3 maps and offsets first, so memory stays O(B V) (not O(B V J)).
         offset = J - (A @ j0[None, :, :, None])[..., 0]                   # (B,16,3)
