@@ -1,0 +1,305 @@
+"""The synthetic-data quality protocol, end to end at a fixed budget, as one command.
+
+    python -m benchmarks.quality --workdir runs/quality            # ~2 h on a 2-core CPU (est.)
+    python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, < 10 min
+    python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
+
+Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.log):
+
+1. ``hoflow data synth`` (fixed seed) -> ``hoflow data prepare --dataset synthetic`` (objects
+   held out for the test split)
+2. ``hoflow train vae`` (small preset) -> ``hoflow evaluate vae`` (E_j, E_v, E_o, CD_o)
+3. ``hoflow encode`` -> ``hoflow train flow`` for R4 (``--variant mar``) and R3
+   (``--variant parallel``, sampled with 1 iteration); R1 (``--variant pose`` on
+   ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so
+4. ``hoflow sample`` on the held-out test pairs -> ``hoflow evaluate`` with both protocols
+   (exact, latenthoi), also on the ground-truth test sequences
+5. the paper-style table (IV, ID, CR, IVU, Phy, SD per method and protocol) and the VAE's
+   reconstruction metrics, printed and saved to benchmarks/results/quality.md
+
+``--reuse`` skips a step whose output exists (a store, a last.pt, a folder of samples, an
+evaluation JSON); without it an existing WORKDIR is refused unless ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from benchmarks.common import Table, command_line, fmt, machine_info, render_report, \
+    save_report
+from hoflow.errors import HoflowError, InputError
+
+PROTOCOLS = ("exact", "latenthoi")
+
+# budgets: full (about two hours on 2 cores, estimated from the training benchmark) and quick
+BUDGETS = {
+    "full": dict(num_objects=24, per_object=6, frames=160, held_out=0.25, vae_preset="small",
+                 flow_preset="small", vae_steps=1500, flow_steps=3000, batch=16,
+                 flow_batch=32, warmup=100, num_samples=4, max_pairs=None),
+    "quick": dict(num_objects=6, per_object=2, frames=40, held_out=0.34, vae_preset="tiny",
+                  flow_preset="tiny", vae_steps=4, flow_steps=4, batch=4, flow_batch=4,
+                  warmup=1, num_samples=2, max_pairs=2),
+}
+
+
+class StepFailed(HoflowError):
+    pass
+
+
+class Runner:
+    """Runs ``hoflow`` CLI steps with logs, timing and --reuse."""
+
+    def __init__(self, work: Path, reuse: bool, env: dict):
+        self.work, self.reuse, self.env = work, reuse, env
+        self.logs = work / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.times: list[tuple[str, float, str]] = []
+
+    def step(self, name: str, args: list[str], done: Path | None = None) -> None:
+        """Run ``python -m hoflow ARGS`` unless ``--reuse`` and ``done`` exists."""
+        if self.reuse and done is not None and done.exists():
+            print(f"[{name}] reused {done}", flush=True)
+            self.times.append((name, 0.0, "reused"))
+            return
+        print(f"[{name}] hoflow {' '.join(args)}", flush=True)
+        t0 = time.perf_counter()
+        log = self.logs / f"{name}.log"
+        with open(log, "w") as f:
+            rc = subprocess.call([sys.executable, "-m", "hoflow", *args], stdout=f,
+                                 stderr=subprocess.STDOUT, env=self.env)
+        dt = time.perf_counter() - t0
+        self.times.append((name, dt, "ok" if rc == 0 else f"exit {rc}"))
+        if rc != 0:
+            tail = log.read_text(errors="replace").strip().splitlines()[-3:]
+            raise StepFailed(f"step {name} failed (exit {rc}, log {log}): " + " | ".join(tail))
+        print(f"[{name}] {dt:.1f} s", flush=True)
+
+
+def _train_args(b: dict, steps: int, batch: int, out: Path, seed: int) -> list[str]:
+    return ["--max-steps", str(steps), "--batch-size", str(batch), "--warmup",
+            str(b["warmup"]), "--ckpt-every", str(steps), "--log-every", str(max(1, steps // 20)),
+            "--seed", str(seed), "--out", str(out), "--no-progress", "--force"]
+
+
+def write_ground_truth(store: Path, out: Path, split: str = "test",
+                       max_pairs: int | None = None) -> int:
+    """The test split's sequences as motion files (ground-truth row of the table)."""
+    from hoflow.data.store import Store
+
+    out.mkdir(parents=True, exist_ok=True)
+    sp = Store(store).split(split)
+    n = len(sp)
+    for i in range(n):
+        sp.sequence(i).save(out / f"gt_{i:04d}.npz")
+    return n
+
+
+def _dataset_metrics(path: Path) -> dict:
+    rep = json.loads(path.read_text())
+    ds = rep["datasets"]
+    return next(iter(ds.values())) if ds else {}
+
+
+def _side_pair(d: dict, key: str, scale: float = 1.0) -> str:
+    r, l = d.get(f"{key}_r"), d.get(f"{key}_l")
+    rs = fmt(None if r is None else r * scale)
+    return rs if l is None else f"{rs} / {fmt(l * scale)}"
+
+
+def paper_table(evals: dict[str, dict[str, Path | str]]) -> Table:
+    """evals[method][protocol] = evaluation JSON path, or a reason string (not available)."""
+    t = Table(["method", "protocol", "n", "IV r/l (cm³)", "ID r/l (cm)", "CR r/l (%)",
+               "IVU (cm)", "Phy (%)", "SD_rms (m)", "SD_squared (m²)"])
+    for method, per in evals.items():
+        for prot in PROTOCOLS:
+            v = per.get(prot)
+            if not isinstance(v, Path):
+                t.add([method, prot] + ["-"] * 7 + [str(v or "not available")])
+                continue
+            d = _dataset_metrics(v)
+            phy = d.get("Phy")
+            t.add([method, prot, str(d.get("num_sequences", "-")), _side_pair(d, "IV"),
+                   _side_pair(d, "ID"), _side_pair(d, "CR", 100.0), fmt(d.get("IVU")),
+                   fmt(None if phy is None else 100 * phy), fmt(d.get("SD_rms")),
+                   fmt(d.get("SD_squared"))])
+    return t
+
+
+def vae_table(path: Path | None) -> Table:
+    t = Table(["E_j (mm)", "E_v (mm)", "E_o (mm)", "CD_o (cm²)", "test items"])
+    if path is None or not path.exists():
+        t.add(["-"] * 5)
+        return t
+    d = json.loads(path.read_text())
+    t.add([fmt(d.get("E_j_mm")), fmt(d.get("E_v_mm")), fmt(d.get("E_o_mm")),
+           fmt(d.get("CD_o_cm2")), str(d.get("items", "-"))])
+    return t
+
+
+def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
+    w = Path(args.workdir)
+    env = dict(os.environ)
+    if args.threads:
+        env.update(OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+    r = Runner(w, args.reuse, env)
+    synth, store = w / "synth", w / "store"
+    r.step("synth", ["data", "synth", "--out", str(synth), "--num-objects", str(b["num_objects"]),
+                     "--per-object", str(b["per_object"]), "--seed", str(args.seed),
+                     "--frames", str(b["frames"]), "--workers", str(args.workers), "--quiet"],
+           done=synth / "manifest.json")
+    r.step("prepare", ["data", "prepare", "--dataset", "synthetic", "--root", str(synth),
+                       "--out", str(store), "--frames", str(b["frames"]),
+                       "--held-out-objects", str(b["held_out"]), "--force"],
+           done=store / "store.json")
+    dev = ["--device", args.device]
+    r.step("train_vae", ["train", "vae", "--data", str(store), "--preset", b["vae_preset"],
+                         *dev, *_train_args(b, b["vae_steps"], b["batch"], w / "vae", args.seed)],
+           done=w / "vae" / "last.pt")
+    vae = w / "vae" / "last.pt"
+    r.step("evaluate_vae", ["evaluate", "vae", "--checkpoint", str(vae), "--data", str(store),
+                            "--out", str(w / "vae_eval.json"), "--force", *dev],
+           done=w / "vae_eval.json")
+    r.step("encode", ["encode", "--checkpoint", str(vae), "--data", str(store), "--force",
+                      "--no-progress", *dev], done=w / "encoded.ok")
+    (w / "encoded.ok").write_text("tokens written\n")
+    notes: list[str] = []
+    runs = {"R4 (full model)": ("mar", w / "flow_r4", []),
+            "R3 (parallel latents)": ("parallel", w / "flow_r3", ["--steps", "1"])}
+    if args.no_r1:
+        r1_reason = "R1: not requested (--no-r1)"
+    else:
+        r1_reason = None
+        try:
+            r.step("encode_pose", ["encode", "--pose", "--data", str(store), "--force",
+                                   "--no-progress"], done=w / "encoded_pose.ok")
+            (w / "encoded_pose.ok").write_text("pose tokens written\n")
+            runs = {"R1 (pose space)": ("pose", w / "flow_r1", []), **runs}
+        except StepFailed as e:
+            r1_reason = f"R1: not available ({e})"
+    evals: dict[str, dict] = {}
+    gt = w / "samples_gt"
+    if not (args.reuse and gt.exists()):
+        shutil.rmtree(gt, ignore_errors=True)
+        write_ground_truth(store, gt)
+    evals["ground truth (synthetic test)"] = {}
+    jobs = [("ground truth (synthetic test)", "gt", gt)]
+    for method, (variant, out, sample_extra) in runs.items():
+        tag = out.name.split("_")[-1]
+        try:
+            vae_arg = [] if variant == "pose" else ["--vae", str(vae)]
+            r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
+                                         "--variant", variant, "--preset", b["flow_preset"], *dev,
+                                         *_train_args(b, b["flow_steps"], b["flow_batch"], out,
+                                                      args.seed)], done=out / "last.pt")
+            samples = w / f"samples_{tag}"
+            pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
+            r.step(f"sample_{tag}", ["sample", "--checkpoint", str(out / "last.pt"), "--data",
+                                     str(store), "--split", "test", "--num-samples",
+                                     str(b["num_samples"]), "--seed", str(args.seed), "--out",
+                                     str(samples), "--no-view", "--no-metrics", "--force",
+                                     *pairs, *sample_extra, *dev], done=samples / "done.ok")
+            (samples / "done.ok").write_text("sampled\n")
+            evals[method] = {}
+            jobs.append((method, tag, samples))
+        except StepFailed as e:
+            if variant != "pose":
+                raise
+            r1_reason = f"R1: not available ({e})"
+            runs.pop(method)
+            break
+    for method, tag, folder in jobs:
+        for prot in PROTOCOLS:
+            out = w / f"eval_{tag}_{prot}.json"
+            r.step(f"evaluate_{tag}_{prot}", ["evaluate", str(folder), "--protocol", prot,
+                                              "--out", str(out), "--force", "--no-progress"],
+                   done=out)
+            evals[method][prot] = out
+    if r1_reason:
+        evals = {"ground truth (synthetic test)": evals.pop("ground truth (synthetic test)"),
+                 "R1 (pose space)": {p: r1_reason for p in PROTOCOLS}, **evals}
+        notes.append(r1_reason)
+    times = Table(["step", "seconds", "status"])
+    for name, dt, st in r.times:
+        times.add([name, fmt(dt), st])
+    sections = [("Paper-style table (held-out objects)", paper_table(evals)),
+                ("Inter-VAE reconstruction (test split)", vae_table(w / "vae_eval.json")),
+                ("Step times", times)]
+    return sections, notes
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.quality", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true",
+                   help="smoke run (tiny data and models, a few steps; numbers mean nothing)")
+    p.add_argument("--workdir", default=None, help="work folder (default runs/quality[_quick])")
+    p.add_argument("--reuse", action="store_true", help="skip steps whose outputs exist")
+    p.add_argument("--force", action="store_true", help="use an existing workdir anyway "
+                   "(its steps are redone unless --reuse)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="synth worker processes")
+    p.add_argument("--threads", type=int, default=None, help="OMP threads of each step")
+    p.add_argument("--no-r1", action="store_true", help="skip the pose-space R1 row")
+    for k in ("vae_steps", "flow_steps", "num_objects", "per_object", "num_samples"):
+        p.add_argument("--" + k.replace("_", "-"), type=int, default=None,
+                       help=f"override the budget's {k}")
+    p.add_argument("--results-dir", default=None)
+    p.add_argument("--name", default=None, help="result file name (quality / quality_quick)")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    b = dict(BUDGETS["quick" if args.quick else "full"])
+    for k in ("vae_steps", "flow_steps", "num_objects", "per_object", "num_samples"):
+        if getattr(args, k) is not None:
+            b[k] = getattr(args, k)
+    if args.quick and args.threads is None:
+        args.threads = 1      # quick runs share the CPU: avoid OpenMP oversubscription
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    args.workdir = args.workdir or ("runs/quality_quick" if args.quick else "runs/quality")
+    w = Path(args.workdir)
+    if w.exists() and any(w.iterdir()) and not (args.reuse or args.force):
+        raise SystemExit(f"benchmarks.quality: {w} exists; pass --reuse to continue it or "
+                         "--force to redo its steps")
+    w.mkdir(parents=True, exist_ok=True)
+    machine = machine_info("cpu")
+    print(machine, flush=True)
+    t0 = time.perf_counter()
+    try:
+        sections, notes = run_protocol(args, b)
+    except (HoflowError, InputError) as e:
+        print(f"benchmarks.quality: {e}", file=sys.stderr)
+        return 2
+    total = time.perf_counter() - t0
+    budget = Table(["setting", "value"])
+    for k, v in b.items():
+        budget.add([k, str(v)])
+    sections.append(("Budget", budget))
+    notes.insert(0, f"total wall time {total / 60:.1f} min")
+    if args.quick:
+        notes.insert(0, "QUICK SMOKE RUN: tiny data and models trained for a few steps; "
+                        "the numbers mean nothing about quality")
+    argv_list = sys.argv[1:] if argv is None else list(argv)
+    text = render_report("Quality benchmark (synthetic-data protocol)", sections,
+                         command=command_line(["quality"] + argv_list), machine=machine,
+                         notes=notes)
+    print(text)
+    path = save_report(args.name or ("quality_quick" if args.quick else "quality"), text,
+                       args.results_dir)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
