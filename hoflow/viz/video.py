@@ -203,13 +203,15 @@ def prepare_view(scene: Scene, size=(640, 480), camera=None, supersample: int = 
     zbuf = np.zeros((H, W))
     lo, hi = scene.focus_bounds()
     dist = float(np.linalg.norm(eye - (lo + hi) / 2))
-    _ground(scene, R, eye, f, W, H, scene.bounds()[0][scene.up_index()] - 0.001, dist, img, zbuf)
-    return {"R": R, "eye": eye, "f": f, "key_dir": key_dir, "size": (W, H),
+    level = float(scene.bounds()[0][scene.up_index()] - 0.001)
+    _ground(scene, R, eye, f, W, H, level, dist, img, zbuf)
+    return {"R": R, "eye": eye, "f": f, "key_dir": key_dir, "size": (W, H), "level": level,
             "supersample": supersample, "ground": img, "ground_z": zbuf}
 
 
 def render_frame(scene: Scene, frame: int, size=(640, 480), camera=None, supersample: int = 2,
-                 contact: bool = True, title: bool = True, view: dict | None = None) -> np.ndarray:
+                 contact: bool = True, title: bool = True, view: dict | None = None,
+                 shadow: bool = True) -> np.ndarray:
     """One frame as a (H,W,3) uint8 RGB image. ``view``: a :func:`prepare_view` to reuse
     (then ``size``, ``camera`` and ``supersample`` come from it)."""
     view = view or prepare_view(scene, size, camera, supersample)
@@ -229,15 +231,24 @@ def render_frame(scene: Scene, frame: int, size=(640, 480), camera=None, supersa
         tris.append(fc + off)
         off += len(v)
     v = np.concatenate(verts)
-    cam = (v - eye) @ R.T
-    z = cam[:, 2]
-    tri = np.concatenate(tris)
-    near = 1e-3
-    tri = tri[(z[tri] > near).all(1)]  # drop triangles touching the near plane (no clipping)
-    zs = np.maximum(z, near)
-    scr = np.stack([W / 2 + f * cam[:, 0] / zs, H / 2 - f * cam[:, 1] / zs], 1)
+    tri_all = np.concatenate(tris)
+
+    def project(points):
+        cam = (points - eye) @ R.T
+        zs = np.maximum(cam[:, 2], 1e-3)
+        keep = tri_all[(cam[tri_all, 2] > 1e-3).all(1)]  # no near-plane clipping: drop
+        return np.stack([W / 2 + f * cam[:, 0] / zs, H / 2 - f * cam[:, 1] / zs], 1), 1 / zs, keep
+
     img, zbuf = view["ground"].copy(), view["ground_z"].copy()
-    _rasterise(scr, 1 / zs, np.concatenate(cols), tri, img, zbuf)
+    if shadow:  # straight-down "noon" shadow: the meshes flattened onto the ground plane
+        flat = v.copy()
+        flat[:, scene.up_index()] = view["level"] + 1e-4
+        scr, invz, tri = project(flat)
+        mask = np.zeros_like(img)
+        _rasterise(scr, invz, np.ones_like(v), tri, mask, zbuf.copy())
+        img *= 1 - 0.22 * mask
+    scr, invz, tri = project(v)
+    _rasterise(scr, invz, np.concatenate(cols), tri, img, zbuf)
     if ss > 1:
         img = img.reshape(H // ss, ss, W // ss, ss, 3).mean((1, 3))
     out = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)

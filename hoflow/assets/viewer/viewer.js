@@ -10,7 +10,7 @@
   "use strict";
   const statusEl = document.getElementById("status");
   function setStatus(text, isError) {
-    statusEl.textContent = text;
+    statusEl.textContent = text.split(" check=")[0];  // the decode check is for the console
     statusEl.className = isError ? "error" : "ok";
     if (isError) console.error("hoflow-status: " + text); else console.log("hoflow-status: " + text);
   }
