@@ -221,42 +221,61 @@ def _mmap(path: Path) -> np.ndarray:
 
 
 class ObjectTable:
-    """Objects of a store: ``names``, ``points`` / ``bps`` (chunked memmaps), ``mesh(i)``.
+    """Objects of a store: ``points`` / ``bps`` (chunked memmaps), ``names``, ``mesh(i)``.
 
     ``points.take(ids)`` -> (B,1024,3); ``bps.take(ids)`` -> (B,D) or ``bps is None`` when the
     store was written without BPS; ``mesh(i)`` -> (vertices (V,3) f32, faces (F,3) i32).
+    Opening costs one memory map per part; names and mesh ranges (index.json, large for
+    millions of objects) are read only when asked for, so training workers never parse them.
     """
 
     def __init__(self, root: Path, info: dict):
-        self._parts = [root / s["path"] / "objects" for s in info["shards"]
-                       if s["objects"][1] > s["objects"][0]]
-        self.names: list[str] = []
-        self._ranges: list[tuple[list, list]] = []
-        for d in self._parts:
-            for e in json.loads((d / "index.json").read_text(encoding="utf-8")):
-                self.names.append(e["name"])
-                self._ranges.append((e["vertices"], e["faces"]))
-        self._index = {n: i for i, n in enumerate(self.names)}
+        parts = [s for s in info["shards"] if s["objects"][1] > s["objects"][0]]
+        self._parts = [root / s["path"] / "objects" for s in parts]
+        self._starts = np.array([s["objects"][0] for s in parts] + [info["num_objects"]], np.int64)
         tables = [_mmap(d / "table.npy") for d in self._parts]
         self.points = _Chunked([t["points"] for t in tables]) if tables else None
         has_bps = bool(tables) and all("bps" in t.dtype.names for t in tables)
         self.bps = _Chunked([t["bps"] for t in tables]) if has_bps else None
+        self._entries: dict[int, list[dict]] = {}
+        self._names: list[str] | None = None
+        self._index: dict[str, int] | None = None
 
     def __len__(self) -> int:
-        return len(self.names)
+        return int(self._starts[-1])
+
+    def _part(self, c: int) -> list[dict]:
+        if c not in self._entries:
+            self._entries[c] = json.loads((self._parts[c] / "index.json").read_text(encoding="utf-8"))
+        return self._entries[c]
+
+    @property
+    def names(self) -> list[str]:
+        if self._names is None:
+            self._names = [e["name"] for c in range(len(self._parts)) for e in self._part(c)]
+        return self._names
 
     def index(self, name: str) -> int:
+        if self._index is None:
+            self._index = {n: i for i, n in enumerate(self.names)}
         if name not in self._index:
             raise InputError("store objects", "name", "a stored object name", got=repr(name))
         return self._index[name]
 
-    def mesh(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Canonical mesh of object ``i``: copies, read on demand (no lasting memory map)."""
+    def _entry(self, i: int) -> tuple[int, dict]:
         if not 0 <= i < len(self):
             raise IndexError(f"object {i} out of range for {len(self)} objects")
-        d = self._parts[int(np.searchsorted(self.points.starts, i, side="right") - 1)]
-        (v0, v1), (f0, f1) = self._ranges[i]
-        v, f = _mmap(d / "vertices.npy"), _mmap(d / "faces.npy")
+        c = int(np.searchsorted(self._starts, i, side="right") - 1)
+        return c, self._part(c)[i - int(self._starts[c])]
+
+    def name(self, i: int) -> str:
+        return self._entry(int(i))[1]["name"]
+
+    def mesh(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Canonical mesh of object ``i``: copies, read on demand (no lasting memory map)."""
+        c, e = self._entry(int(i))
+        (v0, v1), (f0, f1) = e["vertices"], e["faces"]
+        v, f = _mmap(self._parts[c] / "vertices.npy"), _mmap(self._parts[c] / "faces.npy")
         out = np.array(v[v0:v1]), np.array(f[f0:f1])
         del v, f  # closes the maps
         return out
@@ -338,7 +357,7 @@ class Split:
                 contact=np.array(it[f"{s}_contact"][:n]) if c.get("has_contact") else None)
         oid = int(it["object_id"])
         v, f = self.store.objects.mesh(oid)
-        obj = ObjectInfo(self.store.objects.names[oid], np.array(v), np.array(f, np.int64),
+        obj = ObjectInfo(self.store.objects.name(oid), np.array(v), np.array(f, np.int64),
                          np.array(self.store.objects.points[oid]))
         return Sequence(fps=float(it["fps"]), text=self.prompt(i), object=obj, object_pose=pose,
                         hands=hands, metadata=self.metadata(i))
