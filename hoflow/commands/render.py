@@ -9,12 +9,14 @@ EXAMPLES = """Rendered by a small numpy z-buffer rasteriser (exact hand-object o
 encoded with imageio-ffmpeg (.mp4, H.264) or Pillow (.gif). The camera is fixed and aimed at
 the interaction (object + touching hand); contact vertices (< 4.5 mm) are red.
 --camera: a preset (front, side, top, back, three-quarter) or AZIMUTH,ELEVATION[,DISTANCE]
-in degrees / metres, azimuth about the up axis from +x toward +y for z-up data.
+in degrees / metres, azimuth about the up axis from +x toward +y for z-up data. A negative
+azimuth needs the = form: --camera=-60,25.
 
 examples:
   hoflow render motion.npz --out motion.mp4
   hoflow render motion.npz --out motion.gif --size 320x240 --fps 15
   hoflow render motion.npz --out side.mp4 --camera 0,15,0.6 --force
+  hoflow render motion.npz --out front.mp4 --camera=-90,10
 """
 
 
