@@ -136,7 +136,7 @@ def run_benchmark() -> str:
             frames_per_seq = N_FRAMES if protocol == "exact" else 50
             rows.append((f"{hand_name}, {len(hand_v)} v / {len(hand_f)} f", protocol,
                          len(ev.faces), fps, fpc, float(fm.penetrating.mean()),
-                         sum(m in ("boolean", "voxel", "shell") for m in fm.volume_method),
+                         sum(m in ("boolean", "proxy", "voxel", "shell") for m in fm.volume_method),
                          build, 17 * 4 * 2 * frames_per_seq / fps,
                          17 * 4 * 2 * frames_per_seq / fpc))
     cpu = os.cpu_count()

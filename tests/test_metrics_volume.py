@@ -94,7 +94,7 @@ def test_separation_shortcut_matches_full_boolean():
         centres *= (rng.uniform(0.035, 0.07, n) / np.linalg.norm(centres, axis=1))[:, None]
         hv = hand.vertices[None] + centres[:, None]
         m = frame_metrics(hv, hand.faces, obj.vertices, obj.faces)
-        full = np.array([ov.boolean(v, hand.faces) * 1e6 for v in hv])
+        full = np.array([ov.boolean(v, hand.faces)[0] * 1e6 for v in hv])
         np.testing.assert_allclose(m.volume_cm3, full, atol=1e-9)
         assert "boolean" in m.volume_method and (full > 0).any() and (full == 0).any()
     assert "skipped" in m.volume_method
@@ -116,17 +116,32 @@ def test_no_penetrating_vertex_but_positive_volume():
     assert m2.volume_cm3[0] == pytest.approx(2.0, rel=1e-4)
 
 
-def test_voxel_fallback_when_manifold_rejects_object():
+def test_proxy_and_voxel_fallbacks_when_manifold_rejects_object():
     open_obj = trimesh.Trimesh(OBJ.vertices, OBJ.faces[:-2])    # missing one face (-z side)
     shallow = _box((-0.0225, -0.0225, 0.0425), (0.0225, 0.0225, 0.0875))
     ev = ObjectEvaluator(open_obj.vertices, open_obj.faces)
     assert ev.volume.manifold is None
     m = ev.evaluate(shallow.vertices, shallow.faces)
+    assert m.volume_method == ["proxy"]                      # marching-cubes proxy, 2 mm
+    assert m.volume_cm3[0] == pytest.approx(20.25, rel=0.03)
+    vox = ObjectEvaluator(open_obj.vertices, open_obj.faces, volume_method="voxel")
+    m = vox.evaluate(shallow.vertices, shallow.faces)
     assert m.volume_method == ["voxel"]
     assert m.volume_cm3[0] == pytest.approx(20.25, rel=1e-9)   # 1 mm lattice, exact here
     with pytest.raises(InputError, match="manifold"):
         ObjectEvaluator(open_obj.vertices, open_obj.faces, volume_method="boolean").evaluate(
             shallow.vertices, shallow.faces)
+
+
+def test_overlapping_closed_bodies_are_united():
+    # two overlapping closed boxes in one mesh: 'inside' is their union (8 x 4 x 4 cm here)
+    a = _box((-0.04, -0.02, -0.02), (0.01, 0.02, 0.02))
+    b = _box((-0.01, -0.02, -0.02), (0.04, 0.02, 0.02))
+    obj = trimesh.util.concatenate([a, b])
+    hand = _box((-0.05, -0.05, 0.01), (0.05, 0.05, 0.05))     # top 1 cm of the union
+    m = frame_metrics(hand.vertices, hand.faces, obj.vertices, obj.faces)
+    assert m.volume_method == ["boolean"]
+    assert m.volume_cm3[0] == pytest.approx(8 * 4 * 1.0, rel=1e-5)   # not 2 x 5 x 4 x 1
 
 
 def test_shell_volume_world_grid_and_units():

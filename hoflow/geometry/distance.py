@@ -146,8 +146,9 @@ class MeshSDF:
         self._grid = None
 
     # -- inside test -------------------------------------------------------------------------
-    def winding_number(self, points) -> np.ndarray:
-        """Generalised winding number at (...,3) points -> (...). Fast, exact near the surface."""
+    def winding_number(self, points, fast: bool = False) -> np.ndarray:
+        """Generalised winding number at (...,3) points -> (...). Fast (Barnes-Hut) everywhere;
+        exact near the surface unless ``fast`` (sign errors then possible within ~0.3 mm)."""
         p = _check_points(points, self.source)
         flat = p.reshape(-1, 3)
         w = np.zeros(len(flat))
@@ -155,6 +156,9 @@ class MeshSDF:
         if inb.any():
             q = flat[inb]
             wq = igl.fast_winding_number(self.vertices, self.faces, q)
+            if fast:
+                w[inb] = wq
+                return w.reshape(p.shape[:-1])
             d2 = self._tree.squared_distance(self.vertices, self.faces, q)[0]
             redo = (d2 < _EXACT_WN_BAND ** 2) | (np.abs(wq - 0.5) < 0.25)
             if redo.any():
@@ -162,9 +166,9 @@ class MeshSDF:
             w[inb] = wq
         return w.reshape(p.shape[:-1])
 
-    def contains(self, points) -> np.ndarray:
+    def contains(self, points, fast: bool = False) -> np.ndarray:
         """(...,3) points -> (...) bool, True strictly inside (winding number > 0.5)."""
-        return self.winding_number(points) > 0.5
+        return self.winding_number(points, fast) > 0.5
 
     def _in_bbox(self, flat: np.ndarray, margin: float) -> np.ndarray:
         lo, hi = self.bbox[0] - margin, self.bbox[1] + margin
@@ -179,8 +183,10 @@ class MeshSDF:
         return (np.sqrt(np.maximum(d2, 0)).reshape(p.shape[:-1]), closest.reshape(p.shape),
                 face.reshape(p.shape[:-1]))
 
-    def signed_distance(self, points, band: float | None = None) -> SignedDistanceResult:
-        """Signed distance of (...,3) points (metres, negative inside); see ``band`` above."""
+    def signed_distance(self, points, band: float | None = None, fast_sign: bool = False
+                        ) -> SignedDistanceResult:
+        """Signed distance of (...,3) points (metres, negative inside); see ``band`` above.
+        ``fast_sign`` (winding sign only): skip the exact winding re-check near the surface."""
         p = _check_points(points, self.source)
         flat = p.reshape(-1, 3)
         n = len(flat)
@@ -218,7 +224,7 @@ class MeshSDF:
             else:
                 d2, fi, c = self._tree.squared_distance(self.vertices, self.faces, q)
                 s = np.sqrt(np.maximum(d2, 0))
-                s = np.where(self.contains(q), -s, s)
+                s = np.where(self.contains(q, fast_sign), -s, s)
             dist[idx], face[idx], closest[idx] = s, fi, c
         shape = p.shape[:-1]
         return SignedDistanceResult(dist.reshape(shape), closest.reshape(p.shape),
@@ -237,7 +243,9 @@ class MeshSDF:
             dims = np.maximum(np.ceil(size / h).astype(int), 1)
             axes = [lo[i] + (np.arange(dims[i]) + 0.5) * h for i in range(3)]
             centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-            self._grid = (lo, h, dims, self.signed_distance(centres).distance)
+            # fast sign is safe here: it can only err within ~0.3 mm of the surface, where
+            # |s| < half a cell diagonal and the cell is never declared far anyway
+            self._grid = (lo, h, dims, self.signed_distance(centres, fast_sign=True).distance)
         lo, h, dims, values = self._grid
         ijk = np.floor((flat - lo) / h).astype(np.int64)
         in_grid = ((ijk >= 0) & (ijk < dims)).all(axis=1)

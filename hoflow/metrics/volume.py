@@ -3,7 +3,12 @@
 1. :meth:`ObjectVolume.boolean` -- **exact**: volume of the boolean intersection
    ``sealed hand ∩ object`` (manifold3d). Both meshes must be closed 2-manifolds; the hand
    must be sealed at the wrist (``HandModel.sealed_faces()``).
-2. :meth:`ObjectVolume.filled_voxels` -- fallback when manifold3d rejects a mesh: count the
+   Objects made of several closed, possibly overlapping bodies are united first. Real scanned
+   or CAD objects are often triangle soups that manifold3d rejects; for those the boolean runs
+   against a watertight **proxy** (:attr:`ObjectVolume.proxy`: marching cubes of the object's
+   winding-number SDF at :data:`PROXY_PITCH` = 2 mm, built once per object), reported as
+   method 'proxy' -- a close approximation, not exact.
+2. :meth:`ObjectVolume.filled_voxels` -- last fallback (or ``method='voxel'``): count the
    centres of a cubic lattice at ``pitch`` (default :data:`FILLED_VOXEL_PITCH` = 1 mm; centres
    at integer multiples of the pitch in the object frame) inside *both* meshes (generalised
    winding number), times pitch^3. Error ~ surface area x pitch / 2 at worst; ~1 % at 1 mm for
@@ -28,9 +33,11 @@ from hoflow.errors import InputError
 from hoflow.geometry.distance import MeshSDF, check_mesh, is_watertight
 
 __all__ = ["ObjectVolume", "latenthoi_shell_volume", "require_watertight_hand",
-           "FILLED_VOXEL_PITCH", "LATENTHOI_PITCH"]
+           "FILLED_VOXEL_PITCH", "PROXY_PITCH", "LATENTHOI_PITCH"]
 
 FILLED_VOXEL_PITCH = 0.001   # metres, fallback lattice spacing
+PROXY_PITCH = 0.002          # metres, lattice of the watertight proxy of non-manifold objects
+_PROXY_MAX_FACES = 20000
 LATENTHOI_PITCH = 0.005      # metres, every reference caller passes 5 mm
 _MAX_LATTICE_POINTS = 4_000_000
 
@@ -40,6 +47,55 @@ def _manifold(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
                    tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
     man = m3.Manifold(mesh)
     return man if man.status() == m3.Error.NoError else None
+
+
+def _solid(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
+    """The object as one manifold3d solid: the mesh itself, or, for several closed bodies that
+    may overlap (e.g. a convex decomposition), the union of the bodies (manifold3d needs
+    non-self-intersecting input, and the union is what 'inside' means)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    r = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    c = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    n = len(vertices)
+    _, lab = connected_components(coo_matrix((np.ones_like(r), (r, c)), shape=(n, n)),
+                                  directed=False)
+    face_lab = lab[faces[:, 0]]
+    bodies = np.unique(face_lab)
+    if len(bodies) == 1:
+        return _manifold(vertices, faces)
+    parts = [_manifold(vertices, faces[face_lab == b]) for b in bodies]
+    if any(p is None for p in parts):
+        return None
+    return m3.Manifold.batch_boolean(parts, m3.OpType.Add)
+
+
+def _level_set_proxy(sdf: MeshSDF, pitch: float) -> m3.Manifold | None:
+    import igl
+
+    lo, hi = sdf.bbox[0] - 2 * pitch, sdf.bbox[1] + 2 * pitch
+    dims = np.ceil((hi - lo) / pitch).astype(int) + 1
+    if dims.prod() > _MAX_LATTICE_POINTS:
+        return None
+    ax = [lo[i] + np.arange(dims[i]) * pitch for i in range(3)]
+    zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
+    corners = np.stack([xx.ravel(), yy.ravel(), zz.ravel()], axis=1)  # x fastest (igl order)
+    # exact values near the surface (where marching cubes interpolates), bounds elsewhere
+    values = sdf.signed_distance(corners, band=2 * pitch, fast_sign=True).distance
+    if not (values < 0).any():
+        return None
+    v, f, _ = igl.marching_cubes(values, corners, int(dims[0]), int(dims[1]), int(dims[2]), 0.0)
+    if len(f) == 0:
+        return None
+    if len(f) > _PROXY_MAX_FACES:  # keep per-frame booleans cheap; MC output is manifold
+        out = igl.decimate(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
+                           _PROXY_MAX_FACES)
+        if _manifold(out[0], out[1]) is not None:
+            v, f = np.asarray(out[0]), np.asarray(out[1])
+    man = _manifold(v, f)
+    if man is not None and man.volume() < 0:  # marching-cubes winding is library-defined
+        man = _manifold(v, f[:, ::-1])
+    return man if man is not None and man.volume() > 0 else None
 
 
 def require_watertight_hand(hand_faces: np.ndarray, source: str = "frame_metrics") -> None:
@@ -59,19 +115,36 @@ class ObjectVolume:
         sdf: an existing :class:`MeshSDF` of the same mesh (built if omitted).
     """
 
-    def __init__(self, vertices, faces, sdf: MeshSDF | None = None):
+    def __init__(self, vertices, faces, sdf: MeshSDF | None = None, proxy: bool = True):
         self.vertices, self.faces = check_mesh(vertices, faces, "object")
         self.sdf = sdf if sdf is not None else MeshSDF(self.vertices, self.faces)
-        self.manifold = _manifold(self.vertices, self.faces)
+        self.manifold = _solid(self.vertices, self.faces)
+        self.allow_proxy = proxy
+        self._proxy: m3.Manifold | None | bool = None   # False: tried and failed
 
-    def boolean(self, hand_vertices: np.ndarray, hand_faces: np.ndarray) -> float | None:
-        """Exact IV in m^3 of a (V,3) sealed hand; None if manifold3d rejects either mesh."""
-        if self.manifold is None:
+    @property
+    def proxy(self) -> m3.Manifold | None:
+        """Watertight stand-in for an object manifold3d rejects (built once, lazily): the
+        marching-cubes zero level of the object's winding-number signed distance sampled at
+        :data:`PROXY_PITCH`. Surface error ~0.1 x pitch on smooth parts; parts thinner than
+        about one pitch are lost or thickened. None if it cannot be built."""
+        if self._proxy is None:
+            self._proxy = _level_set_proxy(self.sdf, PROXY_PITCH) or False
+        return self._proxy or None
+
+    def boolean(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
+                allow_proxy: bool = False) -> tuple[float, str] | None:
+        """IV in m^3 of a (V,3) sealed hand by a manifold3d boolean, and 'boolean' (exact) or
+        'proxy' (against :attr:`proxy`); None if no solid is available."""
+        solid, how = self.manifold, "boolean"
+        if solid is None and allow_proxy:
+            solid, how = self.proxy, "proxy"
+        if solid is None:
             return None
         hand = _manifold(hand_vertices, hand_faces)
         if hand is None:
             return None
-        return float((hand ^ self.manifold).volume())
+        return float((hand ^ solid).volume()), how
 
     def filled_voxels(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
                       pitch: float = FILLED_VOXEL_PITCH) -> float:
@@ -102,14 +175,17 @@ class ObjectVolume:
     def intersection(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
                      method: str = "auto", pitch: float = FILLED_VOXEL_PITCH
                      ) -> tuple[float, str]:
-        """IV in m^3 and the method used ('boolean' or 'voxel').
+        """IV in m^3 and the method used ('boolean', 'proxy' or 'voxel').
 
-        ``method``: 'auto' (boolean, voxel fallback), 'boolean' (error if impossible), 'voxel'.
+        ``method``: 'auto' (exact boolean; for objects manifold3d rejects, a boolean against the
+        watertight proxy; filled voxels if neither works), 'boolean' (exact only, error if
+        impossible), 'voxel' (filled voxels at ``pitch``).
         """
         if method in ("auto", "boolean"):
-            vol = self.boolean(hand_vertices, hand_faces)
-            if vol is not None:
-                return vol, "boolean"
+            res = self.boolean(hand_vertices, hand_faces, allow_proxy=self.allow_proxy and
+                               method == "auto")
+            if res is not None:
+                return res
             if method == "boolean":
                 raise InputError("intersection volume", "meshes",
                                  "closed 2-manifold hand and object meshes for manifold3d",
