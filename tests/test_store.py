@@ -291,7 +291,11 @@ def test_add_array_roundtrip_and_torch_dataset(tmp_path):
         store.add_array("train", "latents", lat)
     with pytest.raises(InputError, match="leading dimension"):
         store.add_array("train", "other", lat[:3])
+    stale = tmp_path / "s" / "splits" / "train" / "extra" / ".tmp-latents-999.npy"
+    stale.write_bytes(b"half")  # a killed `hoflow encode`: invisible, then cleaned up
+    assert "latents" in Store(tmp_path / "s").split("train").fields
     store.add_array("train", "latents", lat * 2, force=True)
+    assert not stale.exists()
     again = Store(tmp_path / "s")
     for i in range(n):
         np.testing.assert_array_equal(again.split("train")[i]["latents"], lat[i] * 2)

@@ -431,6 +431,8 @@ class Store:
         if (name in self.info.get("extra", {}).get(split, {}) or final.exists()) and not force:
             raise OutputExistsError(final)
         final.parent.mkdir(parents=True, exist_ok=True)
+        for stale in final.parent.glob(f".tmp-{name}-*.npy"):  # left by a killed writer
+            stale.unlink(missing_ok=True)
         tmp = final.parent / f".tmp-{name}-{os.getpid()}.npy"
         try:
             mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.dtype(dtype),
