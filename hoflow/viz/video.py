@@ -162,7 +162,7 @@ def _rasterise(scr, invz, col, tris, img, zbuf):
         flat = zbuf.reshape(-1)
         np.maximum.at(flat, pid, z)
         win = z >= flat[pid]
-        img.reshape(-1, 3)[pid[win]] = np.einsum("kj,kjc->kc", w[win], col[idx[win]])
+        img.reshape(-1, img.shape[-1])[pid[win]] = np.einsum("kj,kjc->kc", w[win], col[idx[win]])
         start = stop
 
 
@@ -199,7 +199,7 @@ def prepare_view(scene: Scene, size=(640, 480), camera=None, supersample: int = 
     f = (H / 2) / np.tan(np.radians(FOV_DEG / 2))
     key_dir = R.T @ np.array([-0.4, 0.8, -0.45])          # upper left, slightly from the front
     key_dir /= np.linalg.norm(key_dir)
-    img = np.broadcast_to(BACKGROUND, (H, W, 3)).copy()
+    img = np.broadcast_to(BACKGROUND.astype(np.float32), (H, W, 3)).copy()  # f32: half the traffic
     zbuf = np.zeros((H, W))
     lo, hi = scene.focus_bounds()
     dist = float(np.linalg.norm(eye - (lo + hi) / 2))
@@ -244,8 +244,8 @@ def render_frame(scene: Scene, frame: int, size=(640, 480), camera=None, supersa
         flat = v.copy()
         flat[:, scene.up_index()] = view["level"] + 1e-4
         scr, invz, tri = project(flat)
-        mask = np.zeros_like(img)
-        _rasterise(scr, invz, np.ones_like(v), tri, mask, zbuf.copy())
+        mask = np.zeros((H, W, 1), np.float32)
+        _rasterise(scr, invz, np.ones((len(v), 1)), tri, mask, zbuf.copy())
         img *= 1 - 0.22 * mask
     scr, invz, tri = project(v)
     _rasterise(scr, invz, np.concatenate(cols), tri, img, zbuf)
