@@ -1,0 +1,434 @@
+"""Grasp synthesis: place the palm on the object, close each finger until contact, check it.
+
+Works with any :class:`hoflow.hands.HandModel` (built-in or MANO): everything the search needs
+(palm frame, per-finger vertex groups, finger closing directions) is derived from the model's
+rest joints, joint limits and a few forward passes (:class:`GraspHand`, built once per model).
+
+Algorithm (object canonical frame, z up, object resting on the plane z = min object z):
+
+1. Sample a palm point p on the surface (area-weighted) whose normal n is not facing down and
+   which is at least 1.5 cm above the plane. The palm faces -n; the fingers point along the
+   object's thinnest direction in the tangent plane (so they wrap around it), +-35 deg noise.
+2. Slide the open hand along n and keep the first offset where the whole hand clears the
+   surface by a sampled gap (2-15 mm; small = power grasp, large = fingertip grasp).
+3. Close each finger along its closing path (joint-limit flexion; for the thumb several paths
+   toward different opposition targets). The finger vertices along every path are tabulated
+   once per hand at 121 levels (the fingers are independent kinematic chains, so any
+   combination of per-finger levels is read from the tables without a forward pass). Per
+   finger: the first coarse level (every 10th) with a vertex within ``CONTACT_EPS`` of the
+   object (or the table, an obstacle), then the deepest fine level around it whose squeeze
+   into the surface stays under 0.5-2 mm (soft finger pads). One contacting thumb path is
+   drawn at random.
+4. Verify with exact signed distances (:class:`hoflow.geometry.distance.MeshSDF`): reject when
+   the deepest hand vertex is more than ``MAX_PENETRATION`` (5 mm) inside the object, when the
+   thumb and at least two other fingers are not in contact, when the thumb does not oppose the
+   fingers (its contact normal less than 90 deg away from their mean contact normal, both
+   projected on the plane across the approach direction: the palm takes the load along it),
+   or when the hand dips more than 2 mm below the support plane.
+
+The search uses a trilinear SDF grid (:class:`hoflow.geometry.sdf_grid.SDFGrid`, ~4 mm cells)
+(~5 mm cells) for speed;
+only the acceptance test uses exact distances. Deterministic given the rng.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hoflow.geometry.distance import MeshSDF
+from hoflow.geometry.sdf_grid import SDFGrid
+from hoflow.hands.base import HandModel
+
+MAX_PENETRATION = 0.005   # m: deepest allowed hand vertex inside the object
+CONTACT_EPS = 0.004       # m: a finger touches when a vertex is this close (LatentHOI: 4.5 mm)
+TABLE_TOLERANCE = 0.002   # m: how far a hand vertex may dip below the support plane
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+# MANO joint slots (1..15) of each finger, in FINGERS order; hand_pose index = 3*(slot-1)+c.
+FINGER_SLOTS = {"thumb": (13, 14, 15), "index": (1, 2, 3), "middle": (4, 5, 6),
+                "ring": (10, 11, 12), "pinky": (7, 8, 9)}
+CLOSE_FRACTION = 0.9      # full closure = this fraction of the joint-limit flexion bound
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _slots(f: str) -> list[int]:
+    return [3 * (s - 1) + c for s in FINGER_SLOTS[f] for c in range(3)]
+
+
+# ----------------------------------------------------------------------------- hand info
+
+class GraspHand:
+    """Grasp-relevant facts about one hand model (numpy, rest-hand coordinates, metres).
+
+    Attributes:
+        palm_center (3,), palm_normal (3,) unit (direction the palm faces),
+        finger_dir (3,) unit (wrist -> middle knuckle), groups: finger name -> vertex indices,
+        open_pose (45,), paths: finger name -> (P,45) pose changes of a full closure (one path
+        per long finger, several thumb paths toward different opposition targets),
+        tables: finger name -> (P, LEVELS, |group|, 3) float32 group vertices along each path,
+        j0 (3,) rest wrist.
+    """
+
+    LEVELS = 121            # closure levels tabulated per path (step 1/120)
+
+    def __init__(self, hand: HandModel):
+        self.hand = hand.eval()
+        self.side = hand.side
+        J = hand.rest_joints.detach().cpu().double().numpy()
+        self.j0 = J[0].copy()
+        d = _unit(J[4] - J[0])
+        lat = J[1] - J[7]                                   # index knuckle - pinky knuckle
+        lat = _unit(lat - (lat @ d) * d)
+        # In a right hand, (toward thumb side) x (finger direction) is the palm direction.
+        self.palm_normal = _unit(np.cross(lat, d)) * (1.0 if self.side == "right" else -1.0)
+        self.finger_dir = d
+        self.open_pose = np.zeros(45)
+        limits = hand.joint_limits.detach().cpu().double().numpy()   # (15,3,2)
+        self.paths = {f: self._finger_closure(f, limits)[None] for f in FINGERS[1:]}
+        # Palm centre: the palmar-most vertices of the palm proper (between the wrist and the
+        # knuckles, between the pinky and index knuckles), which no long finger moves.
+        rest = self.forward(self.open_pose[None])[0]
+        moved4 = np.stack([np.linalg.norm(self.forward(self.paths[f])[0] - rest, axis=1)
+                           for f in FINGERS[1:]]).max(0)
+        along, side = (rest - J[0]) @ d, (rest - J[0]) @ lat
+        knuckle = (J[[1, 4, 7, 10]] - J[0]) @ d
+        lat_lo, lat_hi = sorted(((J[[1, 7]] - J[0]) @ lat).tolist())
+        palm_side = (rest - J[0]) @ self.palm_normal
+        proper = (moved4 < 0.002) & (along > 0.02) & (along < knuckle.min()) & \
+            (side > lat_lo) & (side < lat_hi)
+        centre = rest[proper].mean(0)
+        self.palm_center = centre + (np.percentile(palm_side[proper], 80) -
+                                     (centre - J[0]) @ self.palm_normal) * self.palm_normal
+        self.paths["thumb"] = self._thumb_closures(limits)
+        # Vertex groups: which vertices move when each finger closes (alone).
+        base = self.forward(self.open_pose[None])[0]
+        moved = np.stack([np.linalg.norm(self.forward(self.open_pose + self.paths[f][-1:])[0]
+                                         - base, axis=1) for f in FINGERS])       # (5,V)
+        owner = moved.argmax(0)
+        self.groups = {f: np.flatnonzero((owner == i) & (moved[i] > 0.002))
+                       for i, f in enumerate(FINGERS)}
+        self.open_vertices = base
+        # Contact pads: the distal part of each finger (within 4.5 cm of its tip). A touch of
+        # the thenar / knuckles stops a finger but does not count as a finger contact.
+        tip_ids = hand.tip_vertex_ids.cpu().numpy()
+        self.pads = {f: np.linalg.norm(base[self.groups[f]] - base[tip_ids[i]], axis=1) < 0.045
+                     for i, f in enumerate(FINGERS)}
+        # Tabulate every path: fingers are independent chains, so any per-finger combination
+        # of levels is read from these tables without another forward pass.
+        lv = np.linspace(0.0, 1.0, self.LEVELS)
+        self.tables = {}
+        for f in FINGERS:
+            poses = self.open_pose + lv[None, :, None] * self.paths[f][:, None, :]  # (P,L,45)
+            v = self.forward(poses.reshape(-1, 45))[:, self.groups[f]]
+            self.tables[f] = v.reshape(len(self.paths[f]), self.LEVELS, -1, 3).astype(np.float32)
+
+    # -- forward helpers ---------------------------------------------------------------------
+    @torch.no_grad()
+    def forward(self, hand_pose: np.ndarray) -> np.ndarray:
+        """(B,45) absolute finger pose -> (B,V,3) rest-hand-coordinate vertices (float64)."""
+        dev = self.hand.rest_joints.device
+        hp = torch.as_tensor(np.asarray(hand_pose), dtype=torch.float32, device=dev)
+        b = hp.shape[0]
+        out = self.hand(torch.zeros(b, 3, device=dev), hp, torch.zeros(b, 3, device=dev))
+        return out.vertices.double().cpu().numpy()
+
+    def pose_at(self, levels: np.ndarray, thumb_path: int = 0) -> np.ndarray:
+        """(5,) per-finger closure levels in [0,1] (FINGERS order) -> (45,) hand_pose."""
+        pose = self.open_pose.copy()
+        for i, f in enumerate(FINGERS):
+            pose += levels[i] * self.paths[f][thumb_path if f == "thumb" else 0]
+        return pose
+
+    # -- closing directions ------------------------------------------------------------------
+    def _finger_closure(self, f: str, limits: np.ndarray) -> np.ndarray:
+        """Full flexion of a long finger: per joint, the joint-limit bound of its widest
+        axis-angle component, signed so the fingertip moves toward the palm."""
+        delta = np.zeros(45)
+        for s in FINGER_SLOTS[f]:
+            lim = limits[s - 1]
+            c = int(np.argmax(lim[:, 1] - lim[:, 0]))
+            probe = np.zeros(45)
+            probe[3 * (s - 1) + c] = 0.3
+            tip_move = self._tip(probe, f) - self._tip(np.zeros(45), f)
+            sign = 1.0 if tip_move @ self.palm_normal > 0 else -1.0
+            bound = lim[c, 1] if sign > 0 else lim[c, 0]
+            delta[3 * (s - 1) + c] = CLOSE_FRACTION * bound
+        return delta
+
+    def _thumb_closures(self, limits: np.ndarray, num: int = 1024) -> np.ndarray:
+        """Choose the open thumb pose and the thumb closure paths (P,45).
+
+        Open thumb: abducted 3 cm sideways (away from the index) and 1 cm to the back of the
+        hand, so the open hand can lay its palm on a surface. Closure targets for the thumb
+        tip: (a) between the index and middle fingertips closed to 0.45 / 0.75 (opposition
+        across the palm), (b) 3-6 cm in front of the palm centre, 2-4.5 cm toward the thumb
+        side and 3 cm toward the wrist (the thumb wraps the side of an object held against the
+        palm, opposite the curled fingers).
+        Each target takes the seeded random thumb pose within the joint limits whose tip lands
+        closest (preferring small rotations); a path is that pose minus the open thumb pose.
+        Sets ``self.open_pose``'s thumb slots."""
+        rng = np.random.default_rng(12345)
+        lim = limits[12:15]                                           # thumb1..3 (3,3,2)
+        cand = rng.uniform(lim[..., 0], lim[..., 1], size=(num, 3, 3)).reshape(num, 9)
+        cand[0] = 0.0                                                 # the flat thumb
+        poses = np.zeros((num, 45))
+        poses[:, _slots("thumb")] = cand
+        tips = self.hand.tip_vertex_ids.cpu().numpy()
+        tip = self.forward(poses)[:, tips[0]]
+        rest = self.forward(np.zeros((1, 45)))[0]
+        lateral = _unit(np.cross(self.finger_dir, self.palm_normal)) * \
+            (1.0 if self.side == "right" else -1.0)                   # toward the thumb side
+        if (rest[tips[0]] - rest[tips[1]]) @ lateral < 0:
+            lateral = -lateral
+
+        def best(target):
+            cost = np.linalg.norm(tip - target, axis=1) + 0.004 * np.linalg.norm(cand, axis=1)
+            return cand[int(np.argmin(cost))]
+
+        open_thumb = best(rest[tips[0]] + 0.03 * lateral - 0.01 * self.palm_normal)
+        self.open_pose[_slots("thumb")] = open_thumb
+        targets = []
+        for c in (0.45, 0.75):
+            half = c * (self.paths["index"][0] + self.paths["middle"][0])
+            v = self.forward(half[None])[0]
+            targets.append(0.5 * (v[tips[1]] + v[tips[2]]))
+        for depth in (0.03, 0.06):
+            for side in (0.02, 0.045):
+                targets.append(self.palm_center + depth * self.palm_normal + side * lateral
+                               - 0.03 * self.finger_dir)
+        out = []
+        for target in targets:
+            delta = np.zeros(45)
+            delta[_slots("thumb")] = best(target) - open_thumb
+            out.append(delta)
+        return np.stack(out)
+
+    def _tip(self, pose: np.ndarray, f: str) -> np.ndarray:
+        tips = self.hand.tip_vertex_ids.cpu().numpy()
+        return self.forward(pose[None])[0, tips[FINGERS.index(f)]]
+
+
+# ----------------------------------------------------------------------------- grasp search
+
+@dataclass
+class Grasp:
+    """An accepted grasp in the object's canonical frame.
+
+    hand_in_object: (4,4) object-from-rest-hand rigid transform (apply to the posed hand's
+    zero-global-orient vertices). hand_pose: (45,) absolute axis-angle. open_pose: (45,).
+    approach_dir: (3,) unit, from the object toward the palm (object frame). levels: (5,).
+    finger_contact: (5,) bool, FINGERS order. max_penetration, contact_ratio: exact, metres /
+    fraction of hand vertices within CONTACT_EPS. vertices: (V,3) hand in the object frame.
+    """
+
+    hand_in_object: np.ndarray
+    hand_pose: np.ndarray
+    open_pose: np.ndarray
+    approach_dir: np.ndarray
+    levels: np.ndarray
+    finger_contact: np.ndarray
+    max_penetration: float
+    contact_ratio: float
+    vertices: np.ndarray
+    attempts: int
+
+
+class GraspSampler:
+    """Samples grasps of one object with one hand.
+
+    Args:
+        gh: :class:`GraspHand`.  vertices (V,3), faces (F,3): object mesh, canonical frame.
+    """
+
+    def __init__(self, gh: GraspHand, vertices: np.ndarray, faces: np.ndarray):
+        self.gh = gh
+        self.v, self.f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+        self.exact = MeshSDF(self.v, self.f)
+        ext = float((self.v.max(0) - self.v.min(0)).max())
+        # ~5 mm cells (at most 48^3 exact queries to build): the grid only guides the search,
+        # the acceptance test is exact.
+        res = int(np.clip(np.ceil((ext + 0.06) / 0.005), 24, 48))
+        self.grid = SDFGrid.from_mesh(self.v, self.f, resolution=res, padding=0.03,
+                                      dtype=torch.float32)
+        self.table_z = float(self.v[:, 2].min())
+        tri = self.v[self.f]
+        cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.area = 0.5 * np.linalg.norm(cr, axis=1)
+        self.face_normals = cr / np.maximum(2 * self.area[:, None], 1e-12)
+        self.centroid = (tri.mean(1) * self.area[:, None]).sum(0) / self.area.sum()
+
+    def sdf_fast(self, pts: np.ndarray) -> np.ndarray:
+        """Trilinear grid signed distance of (P,3) object-frame points (metres)."""
+        return self.grid.sample(torch.as_tensor(pts, dtype=torch.float32)).numpy()
+
+    # -- candidate placement -----------------------------------------------------------------
+    def _surface_point(self, rng: np.random.Generator):
+        ok = (self.face_normals[:, 2] > -0.3)
+        tri = self.v[self.f]
+        ok &= tri.mean(1)[:, 2] > self.table_z + 0.015
+        if not ok.any():
+            ok[:] = True
+        w = self.area * ok
+        fi = int(rng.choice(len(self.f), p=w / w.sum()))
+        r1, r2 = rng.random(), rng.random()
+        s = np.sqrt(r1)
+        p = (1 - s) * tri[fi, 0] + s * (1 - r2) * tri[fi, 1] + s * r2 * tri[fi, 2]
+        return p, self.face_normals[fi]
+
+    def _orientation(self, n: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Rotation taking the rest palm normal to -n and the finger direction along the
+        object's thinnest tangent direction (random sign, +-35 deg)."""
+        # Tangent basis and the object's width along tangent directions through the centroid.
+        a = _unit(np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0]))
+        b = np.cross(n, a)
+        ang = np.linspace(0, np.pi, 12, endpoint=False)
+        dirs = np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b
+        proj = self.v @ dirs.T
+        width = proj.max(0) - proj.min(0)
+        th = ang[int(np.argmin(width))] + rng.normal(0, 0.35) + (np.pi if rng.random() < .5 else 0)
+        t = np.cos(th) * a + np.sin(th) * b
+        gh = self.gh
+        src = np.stack([-gh.palm_normal, gh.finger_dir, np.cross(-gh.palm_normal, gh.finger_dir)], 1)
+        dst = np.stack([n, t, np.cross(n, t)], 1)
+        return dst @ src.T           # R @ (-palm_normal) = n  =>  palm faces -n
+
+    # -- one attempt -------------------------------------------------------------------------
+    def obstacle(self, pts: np.ndarray) -> np.ndarray:
+        """Fast distance to the nearest obstacle (object SDF or the support plane), (P,)."""
+        return np.minimum(self.sdf_fast(pts), pts[:, 2] - self.table_z)
+
+    def attempt(self, rng: np.random.Generator) -> tuple[Grasp | None, str]:
+        """One placement + closing + acceptance test -> (grasp or None, reason)."""
+        cand, why = self.search(rng)
+        if why != "ok":
+            return None, why
+        return self._verify(cand["R"], cand["t"], cand["levels"], cand["n"], cand["thumb_path"])
+
+    def search(self, rng: np.random.Generator) -> tuple[dict, str]:
+        """Placement and finger closing on the SDF grid -> (candidate dict, reason); reason
+        'ok' means it is worth the exact acceptance test. The candidate holds R (3,3), t (3,),
+        levels (5,), thumb_path, n (3,) when the search got that far."""
+        gh = self.gh
+        open_v = gh.open_vertices
+        # 1. Draw placements until the open hand clears the table (cheap, no distances).
+        for _ in range(12):
+            p, n = self._surface_point(rng)
+            R = self._orientation(n, rng)
+            if ((open_v - gh.palm_center) @ R.T + p + 0.01 * n)[:, 2].min() > self.table_z + 0.003:
+                break
+        else:
+            return {}, "below_table"
+        # 2. Palm offset: put the palm centre on p + n*o, scan o, keep the first clear one.
+        gap = rng.uniform(0.002, 0.012)
+        offs = np.linspace(-0.01, 0.08, 31)
+        base = (open_v - gh.palm_center) @ R.T + p
+        pts = base[None] + offs[:, None, None] * n
+        d = self.obstacle(pts.reshape(-1, 3)).reshape(len(offs), -1).min(1)
+        clear = np.flatnonzero(d >= gap)
+        if len(clear) == 0:
+            return {}, "no_clearance"
+        t = p - gh.palm_center @ R.T + offs[clear[0]] * n
+        # 3. Close every finger path from the tables: coarse levels, then the fine levels
+        # around the first contact. A finger stops at the object or at the table (an
+        # obstacle, not a contact) and presses in by at most ``squeeze`` (soft finger pads).
+        squeeze = rng.uniform(0.0005, 0.002)
+        L, step = gh.LEVELS, 10
+        coarse = np.arange(0, L, step)
+        paths = [(f, k) for f in FINGERS for k in range(len(gh.paths[f]))]
+        blocks = self._dist_blocks([gh.tables[f][k, coarse] for f, k in paths], R, t)
+        first = [np.flatnonzero(b.min(1) <= CONTACT_EPS) for b in blocks]
+        hit = [i for i, h in enumerate(first) if len(h)]
+        # Fine window: the 2*step+1 levels around the first coarse contact (same length for
+        # every path so all windows go through one grid query).
+        fine = {i: np.arange(2 * step + 1) + int(np.clip(coarse[first[i][0]] - step, 0,
+                                                          L - 2 * step - 1)) for i in hit}
+        level = {pk: 0.5 for pk in paths}              # a finger that touches nothing relaxes
+        touched, where = {pk: False for pk in paths}, {}
+        fblocks = self._dist_blocks([gh.tables[paths[i][0]][paths[i][1], fine[i]] for i in hit],
+                                    R, t) if hit else []
+        for i, b in zip(hit, fblocks):
+            f, k = paths[i]
+            ok = np.flatnonzero(b.min(1) >= -squeeze)
+            j = ok[-1] if len(ok) else 0
+            level[f, k] = fine[i][j] / (L - 1)
+            pad = b[j, gh.pads[f]]
+            if len(ok) and pad.min() <= CONTACT_EPS:
+                touched[f, k] = True
+                where[f, k] = gh.tables[f][k, fine[i][j], np.flatnonzero(gh.pads[f])[pad.argmin()]] @ R.T + t
+        # Early rejections from the grid search (cheap): thumb + two fingers must touch.
+        thumbs = [k for k in range(len(gh.paths["thumb"])) if touched["thumb", k]]
+        others = [f for f in FINGERS[1:] if touched[f, 0]]
+        cand = {"R": R, "t": t, "n": n, "thumb_path": thumbs[0] if thumbs else 0}
+        cand["levels"] = np.array([level[f, cand["thumb_path"] if f == "thumb" else 0]
+                                   for f in FINGERS])
+        if not thumbs or len(others) < 2:
+            return cand, "few_contacts"
+        # Opposition: pick the contacting thumb path whose contact normal best opposes the
+        # fingers' mean contact normal, both projected on the plane across the approach
+        # direction (exact closest faces of the contact points).
+        pts = np.stack([where[f, 0] for f in others] + [where["thumb", k] for k in thumbs])
+        nrm = self.face_normals[self.exact.signed_distance(pts).face]
+        nrm = nrm - (nrm @ n)[:, None] * n             # lateral part (the palm pushes along -n)
+        fingers_n = _unit(nrm[:len(others)].mean(0) + 1e-9)
+        dots = _unit(nrm[len(others):] + 1e-9) @ fingers_n
+        cand["thumb_path"] = tp = thumbs[int(np.argmin(dots))]
+        cand["levels"] = np.array([level[f, tp if f == "thumb" else 0] for f in FINGERS])
+        if dots.min() >= 0.0:
+            return cand, "no_opposition"
+        return cand, "ok"
+
+    def _dist_blocks(self, tabs: list, R: np.ndarray, t: np.ndarray) -> list:
+        """List of (C,Vf_i,3) rest-hand vertex tables -> list of (C,Vf_i) obstacle distances
+        after the placement (R,t), computed in one grid query."""
+        pts = np.concatenate([tb.reshape(-1, 3) for tb in tabs])
+        d = self.obstacle(pts @ R.T.astype(np.float32) + t.astype(np.float32))
+        out, o = [], 0
+        for tb in tabs:
+            c, v = tb.shape[:2]
+            out.append(d[o:o + c * v].reshape(c, v))
+            o += c * v
+        return out
+
+    def _verify(self, R, t, levels, n, thumb_path: int) -> tuple[Grasp | None, str]:
+        gh = self.gh
+        pose = gh.pose_at(levels, thumb_path)
+        v = gh.forward(pose[None])[0] @ R.T + t
+        if v[:, 2].min() < self.table_z - TABLE_TOLERANCE:
+            return None, "below_table"
+        res = self.exact.signed_distance(v, band=0.02)
+        sd = res.distance
+        depth = float(max(0.0, -sd.min()))
+        if depth > MAX_PENETRATION:
+            return None, "penetration"
+        pads = {f: gh.groups[f][gh.pads[f]] for f in FINGERS}
+        touch = np.array([sd[pads[f]].min() <= CONTACT_EPS for f in FINGERS])
+        if not touch[0] or touch[1:].sum() < 2:
+            return None, "few_contacts"
+        normals = []
+        for i, f in enumerate(FINGERS):
+            if touch[i]:
+                k = pads[f][int(np.argmin(sd[pads[f]]))]
+                normals.append(self.face_normals[res.face[k]])
+        thumb_n, others = normals[0], _unit(np.mean(normals[1:], axis=0))
+        if thumb_n @ others >= 0.0:
+            return None, "no_opposition"
+        H = np.eye(4)
+        H[:3, :3], H[:3, 3] = R, t
+        return Grasp(H, pose, gh.open_pose.copy(), n.copy(), np.asarray(levels), touch, depth,
+                     float((sd <= CONTACT_EPS).mean()), v, 1), "ok"
+
+    def sample(self, rng: np.random.Generator, max_attempts: int = 40) -> tuple[Grasp | None, dict]:
+        """Try up to ``max_attempts`` placements; returns (grasp or None, reason -> count)."""
+        reasons: dict[str, int] = {}
+        for k in range(1, max_attempts + 1):
+            g, why = self.attempt(rng)
+            reasons[why] = reasons.get(why, 0) + 1
+            if g is not None:
+                g.attempts = k
+                return g, reasons
+        return None, reasons
