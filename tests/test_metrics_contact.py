@@ -154,3 +154,20 @@ def test_bad_input():
     # open hand is fine for the reference protocol (it uses the open MANO faces)
     r = frame_metrics(hv, hand.faces[1:], obj.vertices, obj.faces, protocol="latenthoi")
     assert r.penetrating.all()
+
+
+def test_latenthoi_decimation_to_1000_faces():
+    from hoflow.geometry.distance import is_watertight
+    from hoflow.metrics.contact import decimate_mesh
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.05)           # 1280 faces
+    ev = ObjectEvaluator(s.vertices, s.faces, protocol="latenthoi")
+    assert len(ev.faces) <= 1000 and is_watertight(ev.faces)              # igl.decimate path
+    assert trimesh.Trimesh(ev.vertices, ev.faces).volume == pytest.approx(s.volume, rel=0.05)
+    # a triangle soup (every face its own vertices): vertex-clustering path
+    soup_v = s.vertices[s.faces].reshape(-1, 3)
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    v, f = decimate_mesh(soup_v, soup_f, 1000)
+    assert 200 < len(f) <= 1000
+    np.testing.assert_allclose(v.min(0), s.vertices.min(0), atol=5e-3)
+    np.testing.assert_allclose(v.max(0), s.vertices.max(0), atol=5e-3)
+    assert len(ObjectEvaluator(s.vertices, s.faces, protocol="exact").faces) == 1280

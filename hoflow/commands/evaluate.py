@@ -12,8 +12,9 @@ import importlib
 
 EXAMPLES = """protocols (--protocol):
   exact      (default) geometrically correct: all frames; IV = exact volume of the sealed hand
-             intersected with the object (manifold3d; filled 1 mm voxels if a mesh is not a
-             closed manifold); CR = share of hand vertices with signed distance <= 4.5 mm
+             intersected with the object (manifold3d boolean; objects that are not closed
+             manifolds, e.g. scanned triangle soups, use a 2 mm watertight proxy of their
+             winding-number SDF); CR = share of hand vertices with signed distance <= 4.5 mm
              (--contact-threshold), averaged over all frames; IV/ID averaged over frames with
              a penetrating vertex; Phy = share of frames with CR_r > 1 % or CR_l > 1 % (paper
              appendix), Phy_moving = the same over frames where the object moves (> 6.25 cm/s).

@@ -1,34 +1,45 @@
 """The two named evaluation protocols. The sources disagree (see
 ``shared/reference/metrics.md``); each protocol fixes every choice, by name.
 
-=========================  ===========================================  ==============================================
-choice                     ``exact`` (default: geometrically correct)   ``latenthoi`` (reproduces the LatentHOI code)
-=========================  ===========================================  ==============================================
-frames evaluated           all frames                                   50 evenly spaced: round(linspace(0, T-1, 50))
-object mesh                as given                                     decimated to 1000 faces (igl.decimate, see
-                                                                        below), normals fixed
-penetrating vertex         signed distance < 0 (winding-number sign)    inside the object (winding number; the
-                                                                        reference's one-ray parity agrees on
-                                                                        closed meshes)
-ID (per frame)             max depth of penetrating hand vertices, cm   same
-CR (per frame)             share of hand vertices with *signed*         share with *unsigned* distance < 5 mm, and
-                           distance <= 4.5 mm (``contact_threshold``)   **0 on frames with no penetrating vertex**
-IV (per frame)             exact volume of sealed hand ∩ object         object surface-shell voxels (5 mm, trimesh
-                           (manifold3d boolean; filled 1 mm voxels if   ``voxelized``) inside the *open* hand, m^3
-                           manifold3d rejects a mesh), cm^3             -> cm^3 (x1e6); only on penetrating frames
-IV/ID per sequence         mean over penetrating frames (0 if none)     same (reference ``_contact`` keys)
-CR per sequence            mean over all frames                         mean over penetrating frames (``_contact``)
-Phy                        paper appendix: share of frames with         share of *moving* frames (mean object vertex
-                           CR_r > 1 % or CR_l > 1 %; plus ``Phy_moving``: displacement > 1 cm between evaluated
-                           the same test over moving frames (object     frames) with CR_l + CR_r > 2 %; NaN if none
-                           speed > 6.25 cm/s)                           moves, and such sequences are dropped from
-                                                                        every dataset mean (as the reference)
-IVU                        (IV_r+IV_l)/(CR_r M_r + CR_l M_l), M = mean  same formula (the reference code has none)
-                           posed open-hand area, cm; pooled per
-                           sequence and on the dataset means
-SD                         ``sd_rms`` and ``sd_squared`` both reported  ``sd_rms``: mean pairwise Euclidean distance
-                                                                        / sqrt(T*V) over frames [::10], metres
-=========================  ===========================================  ==============================================
+``exact`` (the default; geometrically correct) vs ``latenthoi`` (reproduces the LatentHOI
+evaluation code so numbers can sit next to published ones):
+
+==================  ==================================  =====================================
+choice              ``exact``                           ``latenthoi``
+==================  ==================================  =====================================
+frames              all                                 50: round(linspace(0, T-1, 50))
+object mesh         as given                            decimated to 1000 faces (see below)
+penetrating vertex  signed distance < 0 (winding sign)  inside the object (winding number;
+                                                        = the reference's ray parity on
+                                                        closed meshes)
+ID per frame        max depth of penetrating hand       same
+                    vertices, cm
+CR per frame        share of hand vertices with         share with *unsigned* distance
+                    *signed* distance <= 4.5 mm         < 5 mm, and **0 on frames with no
+                    (``contact_threshold``)             penetrating vertex**
+IV per frame        exact volume of sealed hand ∩       5 mm surface-shell voxels of the
+                    object (manifold3d boolean;         posed object inside the *open* hand
+                    overlapping bodies united;          (trimesh ``voxelized`` + ``contains``),
+                    non-manifold objects: boolean vs    m^3 -> cm^3 (x 1e6); only on
+                    a 2 mm watertight proxy; last       penetrating frames. Saturates for deep
+                    resort 1 mm filled voxels), cm^3;   penetration, 0 for an enclosed part
+                    skipped only when provably 0
+IV, ID / sequence   mean over penetrating frames        same (the reference ``_contact``
+                    (0 if none)                         keys)
+CR / sequence       mean over all frames                mean over penetrating frames
+Phy                 share of frames with CR_r > 1 %     share of *moving* frames (object
+                    or CR_l > 1 % (paper appendix);     vertices move > 1 cm on average
+                    ``Phy_moving``: the same over       between evaluated frames) with
+                    frames where the object moves       CR_l + CR_r > 2 %; NaN if nothing
+                    faster than 6.25 cm/s               moves, and such sequences are
+                                                        dropped from every dataset mean
+IVU                 (IV_r+IV_l) / (CR_r M_r + CR_l      same formula (the reference code
+                    M_l), M = posed open-hand area,     has none)
+                    cm; per sequence and pooled on
+                    the dataset means
+SD                  ``SD_rms`` and ``SD_squared``       ``SD_rms``: mean pairwise Euclidean
+                    both reported                       distance / sqrt(T V), frames [::10]
+==================  ==================================  =====================================
 
 Decimation: the reference calls trimesh's ``simplify_quadratic_decimation(1000)`` (trimesh
 3.x, quadric error). trimesh 5's replacement needs ``fast_simplification`` (not a dependency)
