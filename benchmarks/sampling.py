@@ -105,7 +105,10 @@ class Bench:
     def sampler(self, preset: str, precision: str, **levers) -> FastSampler:
         key = (preset, precision, tuple(sorted(levers.items())))
         if key not in self.samplers:
-            self.samplers[key] = FastSampler(self.model(preset), precision=precision, **levers)
+            kw = dict(levers)
+            if levers and levers.get("fused", True):   # share the base's fused weight copy
+                kw["fused_head"] = self.sampler(preset, precision).fused_head
+            self.samplers[key] = FastSampler(self.model(preset), precision=precision, **kw)
         return self.samplers[key]
 
     def time(self, fn, batch: int) -> float:
@@ -265,7 +268,7 @@ def levers(b: Bench, preset: str, compile_head: bool):
              "(> 1: the lever pays). On CPU a host sync costs little (execution is synchronous);"
              " it matters on GPUs."]
     if compile_head:
-        smp = b.sampler(preset, "bf16", compile=True)
+        smp = b.sampler(preset, "bf16", compile=True, compile_mode=b.args.compile_mode)
         x = make_inputs(b.model(preset), 1, b.device)
         kw = dict(iterations=18, cfg=1.5, solver="heun", steps=4, noise=x.noise,
                   orders=x.orders)
@@ -301,6 +304,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--no-reference", action="store_true", help="skip the reference comparison")
     p.add_argument("--no-compile", action="store_true", help="skip the torch.compile lever")
     p.add_argument("--compile", action="store_true", help="measure compile in --quick too")
+    p.add_argument("--compile-mode", default=None,
+                   help="torch.compile mode, e.g. reduce-overhead (CUDA graphs on a GPU)")
+    p.add_argument("--reference-preset", default=None,
+                   help="preset of the reference comparison (default paper)")
+    p.add_argument("--lever-preset", default=None,
+                   help="preset of the lever table (default paper if measured)")
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: all cores; 1 with --quick)")
     p.add_argument("--results-dir", default=None, help="where NAME.md goes (benchmarks/results)")
     p.add_argument("--name", default=None, help="result file name (sampling / sampling_quick)")
@@ -323,8 +332,8 @@ def main(argv=None) -> int:
         overrides_note = "QUICK SMOKE RUN: tiny preset, numbers mean nothing about targets"
     else:
         presets = (args.presets or "small,paper").split(",")
-        Ts, batches, ref_preset = [6, 12, 18, 24], {"small": [1, 16, 64], "paper": [64]}, \
-            "paper"
+        Ts, batches = [6, 12, 18, 24], {"small": [1, 16, 64], "paper": [64]}
+        ref_preset = args.reference_preset or "paper"
         dec = ("small", "small")
         compile_head = not args.no_compile
         overrides_note = None
@@ -348,7 +357,7 @@ def main(argv=None) -> int:
         extra.append(reference_comparison(b, ref_preset))
     if dec[0] in presets or args.quick:
         extra.append(decoding(b, *dec))
-    lever_preset = "paper" if "paper" in presets else presets[0]
+    lever_preset = args.lever_preset or ("paper" if "paper" in presets else presets[0])
     extra.append(levers(b, lever_preset, compile_head))
     for sec, n in extra:
         sections.append(sec)

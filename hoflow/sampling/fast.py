@@ -169,11 +169,14 @@ class FastSampler:
             :attr:`compile_error` set, if compilation fails).
         compile_mode: passed to torch.compile (e.g. 'reduce-overhead' = CUDA graphs on GPU).
         cfg_batched / host_sync: lever switches, see the module docstring.
+        fused_head: reuse another sampler's :class:`FusedHeadVelocity` (same model and
+            precision) instead of building a new weight copy.
     """
 
     def __init__(self, model: nn.Module, *, precision: str = "bf16", fused: bool = True,
                  compile: bool = False, compile_mode: str | None = None,
-                 cfg_batched: bool = True, host_sync: bool = False):
+                 cfg_batched: bool = True, host_sync: bool = False,
+                 fused_head: FusedHeadVelocity | None = None):
         if precision not in PRECISIONS:
             raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
                              got=repr(precision))
@@ -181,9 +184,10 @@ class FastSampler:
         self.precision, self.dtype = precision, PRECISIONS[precision]
         self.device = next(model.parameters()).device
         if fused:
-            vel = FusedHeadVelocity(model.head, self.dtype)
+            vel = fused_head or FusedHeadVelocity(model.head, self.dtype)
+            self.fused_head = vel
         else:
-            vel = model.head.velocity
+            vel, self.fused_head = model.head.velocity, None
         self.compile_error: str | None = None
         self.compile_seconds: float | None = None
         self._compiled = compile
