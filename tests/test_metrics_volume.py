@@ -165,3 +165,21 @@ def test_shell_volume_face_crop_equals_full_voxelisation():
         ref = hand.contains(centres).sum() * 0.005 ** 3
         assert latenthoi_shell_volume(obj.vertices, obj.faces, hand.vertices,
                                       hand.faces) == pytest.approx(ref, abs=1e-15)
+
+
+def test_shell_voxelizer_over_poses_equals_trimesh_per_pose():
+    from hoflow.metrics.volume import ShellVoxelizer
+    obj = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    hand = trimesh.creation.box(extents=(0.04, 0.05, 0.06))
+    sv = ShellVoxelizer(obj.vertices, obj.faces)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        T = np.eye(4)
+        T[:3, :3] = q * np.sign(np.linalg.det(q))
+        T[:3, 3] = rng.normal(size=3) * 0.1
+        posed = obj.vertices @ T[:3, :3].T + T[:3, 3]
+        hv = hand.vertices + posed.mean(0) + rng.normal(size=3) * 0.03
+        centres = trimesh.Trimesh(posed, obj.faces).voxelized(0.005).points   # reference
+        ref = trimesh.Trimesh(hv, hand.faces).contains(centres).sum() * 0.005 ** 3
+        assert sv.volume(T, hv, hand.faces) == pytest.approx(ref, abs=1e-15)

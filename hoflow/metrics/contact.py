@@ -27,7 +27,7 @@ import numpy as np
 from hoflow.errors import InputError
 from hoflow.geometry.distance import MeshSDF, check_mesh, to_object_frame
 from hoflow.metrics.protocols import Protocol, get_protocol
-from hoflow.metrics.volume import ObjectVolume, latenthoi_shell_volume, require_watertight_hand
+from hoflow.metrics.volume import ObjectVolume, ShellVoxelizer, require_watertight_hand
 
 __all__ = ["FrameMetrics", "ObjectEvaluator", "frame_metrics", "frame_metrics_posed",
            "decimate_mesh", "reduce_hand", "object_displacement", "moving_frames", "phy",
@@ -170,6 +170,8 @@ class ObjectEvaluator:
         self.volume_method = volume_method
         self.sdf = MeshSDF(v, f, source="object")
         self.volume = ObjectVolume(v, f, self.sdf) if self.protocol.volume == "exact" else None
+        self.shell = (ShellVoxelizer(v, f, self.protocol.volume_pitch)
+                      if self.protocol.volume == "latenthoi_shell" else None)
         if self.volume is not None:
             # One vertex per connected body, to detect a body wholly inside the hand.
             from scipy.sparse import coo_matrix
@@ -240,8 +242,7 @@ class ObjectEvaluator:
         def one(i: int) -> tuple[float, str]:
             if exact_vol:
                 return self.volume.intersection(local[i], hf, self.volume_method, p.volume_pitch)
-            ov = self.vertices if T is None else self.vertices @ T[i, :3, :3].T + T[i, :3, 3]
-            return latenthoi_shell_volume(ov, self.faces, hv[i], hf, p.volume_pitch), "shell"
+            return self.shell.volume(None if T is None else T[i], hv[i], hf), "shell"
 
         bar = None
         if show_progress:

@@ -32,7 +32,7 @@ import trimesh
 from hoflow.errors import InputError
 from hoflow.geometry.distance import MeshSDF, check_mesh, is_watertight
 
-__all__ = ["ObjectVolume", "latenthoi_shell_volume", "require_watertight_hand",
+__all__ = ["ObjectVolume", "latenthoi_shell_volume", "ShellVoxelizer", "require_watertight_hand",
            "FILLED_VOXEL_PITCH", "PROXY_PITCH", "LATENTHOI_PITCH"]
 
 FILLED_VOXEL_PITCH = 0.001   # metres, fallback lattice spacing
@@ -224,3 +224,37 @@ def latenthoi_shell_volume(object_vertices, object_faces, hand_vertices, hand_fa
     if len(cand) == 0:
         return 0.0
     return float(hand.contains(cand).sum()) * pitch ** 3
+
+
+class ShellVoxelizer:
+    """:func:`latenthoi_shell_volume` for one object over many poses, same result, faster.
+
+    trimesh's ``voxelized(pitch)`` subdivides the mesh until every edge is <= pitch/2 and
+    rounds the vertices to the world grid. Subdivision depends only on edge lengths, which a
+    rigid pose preserves, so it is done once in the object frame; each frame only transforms
+    the subdivided vertices near the hand and rounds them.
+    """
+
+    def __init__(self, vertices, faces, pitch: float = LATENTHOI_PITCH):
+        from trimesh.remesh import subdivide_to_size
+
+        v, f = check_mesh(vertices, faces, "object")
+        self.pitch = pitch
+        self.points, _ = subdivide_to_size(v, f, max_edge=pitch / 2.0, max_iter=20)
+
+    def volume(self, pose: np.ndarray | None, hand_vertices, hand_faces) -> float:
+        """IV in m^3: (4,4) world-from-object pose (None = identity), world hand (V,3)."""
+        p = self.points if pose is None else self.points @ pose[:3, :3].T + pose[:3, 3]
+        hand = trimesh.Trimesh(np.asarray(hand_vertices, dtype=np.float64),
+                               np.asarray(hand_faces), process=False)
+        lo, hi = hand.bounds
+        # a rounded centre inside the hand's box comes from a point within pitch of it
+        p = p[((p >= lo - self.pitch) & (p <= hi + self.pitch)).all(axis=1)]
+        if len(p) == 0:
+            return 0.0
+        hit = np.unique(np.round(p / self.pitch).astype(np.int64), axis=0)
+        centres = hit * self.pitch
+        centres = centres[((centres >= lo) & (centres <= hi)).all(axis=1)]
+        if len(centres) == 0:
+            return 0.0
+        return float(hand.contains(centres).sum()) * self.pitch ** 3
