@@ -19,7 +19,9 @@ distances, no volume): every frame's deepest hand vertex is at most ``MAX_PENETR
 inside the object; every holding frame has a contact ratio (share of hand vertices with signed
 distance <= 4.5 mm) above ``MIN_CONTACT_RATIO`` (1 %); the object never sinks more than 1 mm
 and the hand more than 3 mm below the support plane. A sequence failing a gate is rejected and
-redrawn (up to ``max_tries`` times); the report counts grasp and sequence rejections.
+redrawn (up to ``max_tries`` times); a slot whose grasp budget (``max_grasp_attempts``
+placements) runs out stays empty, and an object that never yields a grasp is given up after
+its first empty slot. The report counts grasp-attempt and sequence rejections.
 """
 
 from __future__ import annotations
@@ -57,8 +59,8 @@ class SynthConfig:
     table_z: float = 0.5
     hand: str = "builtin"            # 'builtin' | 'mano' | 'module:callable' returning a HandModel
     mano_dir: str | None = None
-    max_grasp_attempts: int = 40
-    max_tries: int = 4               # sequences drawn per slot before giving up
+    max_grasp_attempts: int = 60     # grasp placements tried per sequence slot
+    max_tries: int = 4               # sequences drawn per slot when quality gates reject them
     intents: tuple = INTENTS
 
 
@@ -103,6 +105,10 @@ def _make_object(spec, cfg: SynthConfig, index: int):
     if kind == "procedural":
         return make_object(what, np.random.default_rng([cfg.seed, index]))
     return load_object_file(what, max_extent=0.3)
+
+
+def _category(spec) -> str:
+    return spec[1] if spec[0] == "procedural" else Path(spec[1]).stem
 
 
 def file_name(index: int, category: str, k: int) -> str:
@@ -255,12 +261,13 @@ def _object_sequences(job) -> dict:
                     "grasp_attempts": 0, "grasp_rejected": 0}
     records = []
     obj = sampler = evaluator = None
+    made_any = False
     for k in range(cfg.per_object):
-        path = motions / file_name(index, spec[1] if spec[0] == "procedural"
-                                   else Path(spec[1]).stem, k)
+        path = motions / file_name(index, _category(spec), k)
         if path.exists() and not force:
             records.append(_record_from_file(path, out_dir))
             counts["resumed"] += 1
+            made_any = True
             continue
         if obj is None:
             gh = _hand(cfg)
@@ -278,11 +285,19 @@ def _object_sequences(job) -> dict:
                     if key != "grasp_ok":
                         counts["grasp_rejected"] += v
             if seq is not None:
+                made_any = True
                 break
-            if info != "no_grasp":
-                counts["gate_rejected"] += 1
+            if info == "no_grasp":      # the grasp budget is spent: redrawing rarely helps
+                break
+            counts["gate_rejected"] += 1
         if seq is None:
             counts["failed_slots"] += 1
+            if not made_any:            # no grasp at all on this object: give up on it
+                counts["ungraspable_objects"] = counts.get("ungraspable_objects", 0) + 1
+                counts["failed_slots"] += sum(
+                    1 for j in range(k + 1, cfg.per_object)
+                    if not (motions / file_name(index, _category(spec), j)).exists())
+                break
             continue
         seq.metadata.update(source=str(path.relative_to(out_dir)), seed=[cfg.seed, index, k])
         seq.save(path, force=True)

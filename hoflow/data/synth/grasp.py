@@ -75,6 +75,7 @@ class GraspHand:
     """
 
     LEVELS = 121            # closure levels tabulated per path (step 1/120)
+    COARSE_STEP = 10        # the search's first pass looks at every 10th level
 
     def __init__(self, hand: HandModel):
         self.hand = hand.eval()
@@ -126,6 +127,9 @@ class GraspHand:
             poses = self.open_pose + lv[None, :, None] * self.paths[f][:, None, :]  # (P,L,45)
             v = self.forward(poses.reshape(-1, 45))[:, self.groups[f]]
             self.tables[f] = v.reshape(len(self.paths[f]), self.LEVELS, -1, 3).astype(np.float32)
+        self.coarse_levels = np.arange(0, self.LEVELS, self.COARSE_STEP)
+        self.coarse_tables = [np.ascontiguousarray(self.tables[f][k][self.coarse_levels, ::2])
+                              for f in FINGERS for k in range(len(self.paths[f]))]
 
     # -- forward helpers ---------------------------------------------------------------------
     @torch.no_grad()
@@ -250,17 +254,29 @@ class GraspSampler:
         self.v, self.f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
         self.exact = MeshSDF(self.v, self.f)
         ext = float((self.v.max(0) - self.v.min(0)).max())
-        # ~5 mm cells (at most 48^3 exact queries to build): the grid only guides the search,
-        # the acceptance test is exact.
-        res = int(np.clip(np.ceil((ext + 0.06) / 0.005), 24, 48))
-        self.grid = SDFGrid.from_mesh(self.v, self.f, resolution=res, padding=0.03,
-                                      dtype=torch.float32)
+        # ~5 mm cells (at most 40^3 nodes, ~8 mm for the largest objects): the grid only
+        # guides the search, the acceptance test is exact.
+        res = int(np.clip(np.ceil((ext + 0.06) / 0.005), 24, 40))
+        self.grid = self._grid(res, padding=0.03, band=0.015)
         self.table_z = float(self.v[:, 2].min())
         tri = self.v[self.f]
         cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.area = 0.5 * np.linalg.norm(cr, axis=1)
         self.face_normals = cr / np.maximum(2 * self.area[:, None], 1e-12)
         self.centroid = (tri.mean(1) * self.area[:, None]).sum(0) / self.area.sum()
+
+    def _grid(self, res: int, padding: float, band: float) -> SDFGrid:
+        """SDF lattice over the bbox + padding. Nodes farther than ``band`` from the surface
+        hold a lower bound (>= band) instead of the exact distance (much cheaper to build);
+        the search only compares distances against thresholds below 2 cm."""
+        lo, hi = self.v.min(0) - padding, self.v.max(0) + padding
+        axes = [np.linspace(lo[i], hi[i], res) for i in range(3)]
+        zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+        pts = np.stack([xx, yy, zz], axis=-1)              # [z, y, x] node order (grid_sample)
+        sdf = self.exact.signed_distance(pts, band=band).distance
+        return SDFGrid(torch.as_tensor(sdf, dtype=torch.float32),
+                       torch.as_tensor(lo, dtype=torch.float32),
+                       torch.as_tensor(hi, dtype=torch.float32))
 
     def sdf_fast(self, pts: np.ndarray) -> np.ndarray:
         """Trilinear grid signed distance of (P,3) object-frame points (metres)."""
@@ -326,7 +342,8 @@ class GraspSampler:
         # 2. Palm offset: put the palm centre on p + n*o, scan o, keep the first clear one.
         gap = rng.uniform(0.002, 0.012)
         offs = np.linspace(-0.01, 0.08, 31)
-        base = (open_v - gh.palm_center) @ R.T + p
+        # Every 3rd vertex (~3 mm apart, well inside the gap range); exact test comes later.
+        base = (open_v[::3] - gh.palm_center) @ R.T + p
         pts = base[None] + offs[:, None, None] * n
         d = self.obstacle(pts.reshape(-1, 3)).reshape(len(offs), -1).min(1)
         clear = np.flatnonzero(d >= gap)
@@ -337,10 +354,11 @@ class GraspSampler:
         # around the first contact. A finger stops at the object or at the table (an
         # obstacle, not a contact) and presses in by at most ``squeeze`` (soft finger pads).
         squeeze = rng.uniform(0.0005, 0.002)
-        L, step = gh.LEVELS, 10
-        coarse = np.arange(0, L, step)
+        L, step = gh.LEVELS, gh.COARSE_STEP
+        coarse = gh.coarse_levels
         paths = [(f, k) for f in FINGERS for k in range(len(gh.paths[f]))]
-        blocks = self._dist_blocks([gh.tables[f][k, coarse] for f, k in paths], R, t)
+        # Coarse pass on every 2nd finger vertex (the fine pass below uses all of them).
+        blocks = self._dist_blocks(gh.coarse_tables, R, t)
         first = [np.flatnonzero(b.min(1) <= CONTACT_EPS) for b in blocks]
         hit = [i for i, h in enumerate(first) if len(h)]
         # Fine window: the 2*step+1 levels around the first coarse contact (same length for
@@ -414,8 +432,9 @@ class GraspSampler:
             if touch[i]:
                 k = pads[f][int(np.argmin(sd[pads[f]]))]
                 normals.append(self.face_normals[res.face[k]])
-        thumb_n, others = normals[0], _unit(np.mean(normals[1:], axis=0))
-        if thumb_n @ others >= 0.0:
+        lateral = np.array(normals) - (np.array(normals) @ n)[:, None] * n   # as in search()
+        others = _unit(lateral[1:].mean(0) + 1e-9)
+        if _unit(lateral[0] + 1e-9) @ others >= 0.0:
             return None, "no_opposition"
         H = np.eye(4)
         H[:3, :3], H[:3, 3] = R, t
