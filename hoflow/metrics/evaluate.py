@@ -35,7 +35,8 @@ __all__ = ["UNITS", "SequenceEvaluator", "find_motion_files", "evaluate_files", 
            "TABLE_COLUMNS", "to_json"]
 
 UNITS = {
-    "IV": "cm^3", "ID": "cm", "CR": "fraction (0-1)", "IVU": "cm", "Phy": "fraction (0-1)",
+    "IV": "cm^3", "ID": "cm", "CR": "fraction (0-1)", "IVU": "cm", "IVU_mean_of_sequences": "cm",
+    "Phy": "fraction (0-1)",
     "Phy_moving": "fraction (0-1)", "M": "cm^2", "penetrating_frames": "fraction (0-1)",
     "SD_rms": "m", "SD_squared": "m^2", "SD_squared_per_vertex": "m^2", "OD_rms": "m",
 }
