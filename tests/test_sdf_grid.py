@@ -1,6 +1,5 @@
 """Grid SDF sampler vs the analytic sphere SDF; gradients point along the normal."""
 
-import numpy as np
 import torch
 import trimesh
 

@@ -244,6 +244,8 @@ class ObjectEvaluator:
                 return self.volume.intersection(local[i], hf, self.volume_method, p.volume_pitch)
             return self.shell.volume(None if T is None else T[i], hv[i], hf), "shell"
 
+        if exact_vol and todo and self.volume.manifold is None and self.volume_method == "auto":
+            _ = self.volume.proxy  # build the lazy proxy once, before the worker threads
         bar = None
         if show_progress:
             from tqdm import tqdm
