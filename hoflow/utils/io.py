@@ -15,6 +15,14 @@ from typing import IO, Iterator
 from hoflow.errors import OutputExistsError
 
 
+def _default_mode() -> int:
+    """0o666 minus the process umask: what a plain ``open(path, 'w')`` would create
+    (``mkstemp`` creates 0o600, which would make shared outputs unreadable to others)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def check_writable(path: str | os.PathLike, force: bool = False) -> Path:
     """Return ``Path(path)``; raise :class:`OutputExistsError` if it exists and not ``force``."""
     p = Path(path)
@@ -34,6 +42,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", force: bool = True) -
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".tmp-{p.name}.", dir=p.parent)
     try:
+        os.chmod(tmp, _default_mode())
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
