@@ -48,6 +48,8 @@ def bundled_checkpoint(name: str = "small") -> Path:
 
 @dataclass
 class GenerationStats:
+    """Timing and work of the last ``generate`` call."""
+
     seconds: float = 0.0
     sequences: int = 0
     head_rows: int = 0

@@ -12,6 +12,19 @@ MODULES = [
     "hoflow.rotations",
     "hoflow.geometry.mesh",
     "hoflow.hands.mirror",
+    "hoflow.hands.base", "hoflow.hands.builtin", "hoflow.hands.lbs",
+    "hoflow.geometry.bps", "hoflow.geometry.distance",
+    "hoflow.metrics.contact", "hoflow.metrics.recon", "hoflow.metrics.diversity",
+    "hoflow.config", "hoflow.models.features", "hoflow.models.pointnet2", "hoflow.models.vae",
+    "hoflow.models.losses", "hoflow.models.flow_config", "hoflow.models.conditioning",
+    "hoflow.models.masking", "hoflow.models.flow_head", "hoflow.models.mar",
+    "hoflow.sampling.schedule", "hoflow.sampling.ode", "hoflow.sampling.sampler",
+    "hoflow.sampling.decode", "hoflow.sampling.reference",
+    "hoflow.training.loop", "hoflow.training.checkpoint", "hoflow.training.optim",
+    "hoflow.training.distributed", "hoflow.training.augment", "hoflow.training.vae",
+    "hoflow.training.flow", "hoflow.training.pose_tokens", "hoflow.training.hand_items",
+    "hoflow.pipeline", "hoflow.data.preprocess",
+    "hoflow.viz.html", "hoflow.viz.video", "hoflow.viz.export", "hoflow.utils.io",
 ]
 
 

@@ -64,10 +64,12 @@ class HandModel(nn.Module):
 
     @property
     def num_vertices(self) -> int:
+        """Number of skin vertices V."""
         return int(self.rest_vertices.shape[0])  # type: ignore[attr-defined]
 
     def forward(self, global_orient: Tensor, hand_pose: Tensor, transl: Tensor | None = None,
                 betas: Tensor | None = None) -> HandOutput:  # pragma: no cover - abstract
+        """Pose the hand; see the module docstring for conventions and shapes."""
         raise NotImplementedError
 
     def kinematics(self, global_orient: Tensor, hand_pose: Tensor, transl: Tensor | None = None,

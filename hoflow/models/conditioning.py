@@ -37,6 +37,7 @@ class TextEncoder:
         raise NotImplementedError
 
     def encode(self, prompts: list[str] | str) -> Tensor:
+        """One prompt or a list -> (B, dim) float32 CPU embeddings (cached per prompt)."""
         if isinstance(prompts, str):
             prompts = [prompts]
         for p in prompts:

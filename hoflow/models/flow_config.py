@@ -21,6 +21,8 @@ TEXT_DIMS = {"minilm": 384, "clip": 512, "hash": 64}
 
 @dataclass
 class FlowConfig:
+    """Flow-stage sizes and training / sampling settings (see the module docstring)."""
+
     name: str = "small"
     variant: str = "mar"              # 'mar' | 'parallel' | 'pose'
     token_dim: int = 128              # 4 x 32 latents, or 4 frames x pose dims for 'pose'
@@ -51,10 +53,12 @@ class FlowConfig:
     ode_steps: int = 8
 
     def to_dict(self) -> dict:
+        """Plain JSON-able dict (stored in checkpoints)."""
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "FlowConfig":
+        """Inverse of :meth:`to_dict`; unknown keys are ignored, missing ones take defaults."""
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 

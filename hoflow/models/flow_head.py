@@ -31,6 +31,7 @@ def timestep_embedding(t: Tensor, dim: int, max_period: float = 10000.0) -> Tens
 
 
 def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
+    """AdaLN modulation ``x (1 + scale) + shift`` (DiT)."""
     return x * (1 + scale) + shift
 
 
@@ -46,6 +47,7 @@ class ResBlock(nn.Module):
         nn.init.zeros_(self.ada[1].bias)
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        """x (N, W) residual stream, y (N, W) time + condition embedding -> (N, W)."""
         shift, scale, gate = self.ada(y).chunk(3, dim=-1)
         return x + gate * self.mlp(modulate(self.norm(x), shift, scale))
 
@@ -80,6 +82,7 @@ class FlowHead(nn.Module):
         return self.out(modulate(self.final_norm(h), shift, scale))
 
     def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
+        """Alias of :meth:`velocity`."""
         return self.velocity(x, tau, cond)
 
     def loss(self, target: Tensor, cond: Tensor, mask: Tensor | None = None,

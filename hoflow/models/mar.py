@@ -45,6 +45,7 @@ class AdaLNBlock(nn.Module):
         nn.init.zeros_(self.ada[1].bias)
 
     def forward(self, x: Tensor, c: Tensor) -> Tensor:
+        """x (B, L, hidden), c (B, hidden) -> (B, L, hidden)."""
         sa, ca, ga, sm, cm, gm = self.ada(c)[:, None].chunk(6, dim=-1)
         h = modulate(self.norm1(x), sa, ca)
         x = x + ga * self.attn(h, h, h, need_weights=False)[0]
@@ -96,6 +97,7 @@ class FlowModel(nn.Module):
 
     def context(self, tokens: Tensor, masked: Tensor, e_text: Tensor, e_bps: Tensor,
                 drop_text: Tensor | None = None) -> Tensor:
+        """Context features H (B, L, hidden) of partially masked tokens under condition c."""
         return self.mar(tokens, masked, self.cond(e_text, e_bps, drop_text))
 
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
@@ -118,6 +120,7 @@ class FlowModel(nn.Module):
         return loss, {"mask_ratio": masked.float().mean().detach()}
 
     def num_params(self) -> int:
+        """Number of parameters (condition + MAR + head)."""
         return sum(p.numel() for p in self.parameters())
 
     def flops(self, iterations: int = 18, nfe: int = 16, cfg: bool = True) -> dict[str, int]:

@@ -37,6 +37,8 @@ def sample_train_mask(batch: int, length: int, *, generator: torch.Generator | N
 
 @dataclass
 class Corruption:
+    """Result of :func:`bert_corrupt`."""
+
     tokens: Tensor      # (B, L, D) input tokens (noise substituted where chosen)
     use_mask: Tensor    # (B, L) bool: replaced by the [MASK] embedding
     noised: Tensor      # (B, L) bool: replaced by Gaussian noise

@@ -21,6 +21,8 @@ Velocity = Callable[[Tensor, Tensor], Tensor]  # (x (N,D), tau (N,)) -> (N,D)
 
 @dataclass
 class ODEResult:
+    """End state of an ODE solve and its velocity-evaluation count."""
+
     x: Tensor        # (N, D) state at τ = 1
     nfe: int         # velocity evaluations (each over all N rows)
 

@@ -33,6 +33,7 @@ def mardm_counts(length: int, iterations: int) -> list[int]:
 
 
 def default_reference_solver() -> tuple[str, int]:
+    """('dopri5', 0) when torchdiffeq is installed (SiT's default), else ('euler', 50)."""
     try:
         import torchdiffeq  # noqa: F401
         return "dopri5", 0

@@ -28,6 +28,8 @@ from hoflow.sampling.schedule import guidance_weights, mask_counts, random_order
 
 @dataclass
 class SampleOutput:
+    """Generated tokens and the work it took."""
+
     tokens: Tensor           # (B, L, D) generated tokens
     head_rows: int           # head evaluations counted in rows x NFE (CFG rows included)
     backbone_passes: int     # MAR forward passes (each over 2B rows with CFG)

@@ -46,6 +46,7 @@ def rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(st: dict[str, Any]) -> None:
+    """Restore the states captured by :func:`rng_state`."""
     torch.set_rng_state(st["torch"])
     np.random.set_state(_np_state_from_plain(st["numpy"]))
     random.setstate(_to_tuples(st["python"]))

@@ -16,6 +16,8 @@ import torch.distributed as dist
 
 @dataclass
 class DistInfo:
+    """This process's rank, world size and device."""
+
     rank: int = 0
     world_size: int = 1
     local_rank: int = 0
@@ -23,10 +25,12 @@ class DistInfo:
 
     @property
     def is_main(self) -> bool:
+        """True on rank 0 (the rank that logs and writes)."""
         return self.rank == 0
 
     @property
     def enabled(self) -> bool:
+        """True when running with more than one process."""
         return self.world_size > 1
 
 
@@ -64,6 +68,7 @@ def setup_distributed(device: str | None = "auto") -> DistInfo:
 
 
 def teardown_distributed() -> None:
+    """Destroy the default process group if one was created."""
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
 
@@ -98,6 +103,7 @@ class GlobalBatchSampler:
         return self._perm_cache[epoch]
 
     def global_indices(self, step: int) -> np.ndarray:
+        """All ranks' indices of ``step`` (the single-process batch)."""
         start = step * self.global_batch
         out = []
         while len(out) < self.global_batch:
@@ -111,4 +117,5 @@ class GlobalBatchSampler:
         return self.global_indices(step)[self.rank::self.world]
 
     def epoch_of(self, step: int) -> float:
+        """Fractional epoch reached after ``step`` steps."""
         return step * self.global_batch / self.n

@@ -60,6 +60,7 @@ class TrainConfig:
     find_unused_parameters: bool = False
 
     def to_dict(self) -> dict:
+        """Plain dict (stored in checkpoints and config.json)."""
         return dataclasses.asdict(self)
 
 
@@ -91,6 +92,8 @@ def _default_fetch(dataset, indices) -> dict:
 
 @dataclass
 class TrainState:
+    """Progress of a run: the next step and the logged rows."""
+
     step: int = 0
     history: list = field(default_factory=list)
 
@@ -146,6 +149,7 @@ class Trainer:
         return out
 
     def save(self, path: Path | None = None) -> None:
+        """Write ``last.pt`` (or ``path``) atomically; collective: every rank must call it."""
         rngs = self._gather_rng()  # collective: every rank calls save()
         if not self.dist.is_main:
             return
@@ -173,6 +177,7 @@ class Trainer:
                              total=c.max_steps)
 
     def train_step(self, step: int) -> dict[str, float]:
+        """One optimisation step on the batch of ``step``; returns detached logs."""
         idx = self.sampler.indices(step)
         batch = _to_device(self.fetch(self.dataset, idx), self.device)
         if self.augment is not None:

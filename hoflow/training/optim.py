@@ -47,6 +47,7 @@ class EMA:
         self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
 
     def current_decay(self) -> float:
+        """The decay used by the next update (warmed up if enabled)."""
         if not self.warmup:
             return self.decay
         n = self.num_updates
@@ -54,6 +55,7 @@ class EMA:
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
+        """Blend the model's current weights into the shadow copy."""
         d = self.current_decay()
         for k, v in model.state_dict().items():
             s = self.shadow[k]
@@ -64,13 +66,16 @@ class EMA:
         self.num_updates += 1
 
     def state_dict(self) -> dict:
+        """Decay, update count and shadow tensors (checkpointable)."""
         return {"decay": self.decay, "num_updates": self.num_updates, "shadow": self.shadow}
 
     def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""
         self.decay = float(state["decay"])
         self.num_updates = int(state["num_updates"])
         for k, v in state["shadow"].items():
             self.shadow[k].copy_(v)
 
     def copy_to(self, model: nn.Module) -> None:
+        """Load the EMA weights into ``model``."""
         model.load_state_dict(self.shadow)

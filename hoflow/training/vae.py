@@ -34,10 +34,12 @@ TOKEN_FIELD = "tokens"   # (num_seqs, L, 4 * latent) added to the store by `hofl
 
 
 def build_vae(cfg: VAEConfig, hand: str = "builtin", mano_dir: str | None = None) -> InterVAE:
+    """An untrained Inter-VAE with a right hand model of kind ``hand``."""
     return InterVAE(cfg, load_hand(hand, side="right", mano_dir=mano_dir))
 
 
 def vae_loss_fn(model: InterVAE, batch: dict):
+    """Trainer loss: the weighted Inter-VAE objective and each term for logging."""
     out = model(batch)
     losses = vae_losses(out, model.hand_model, model.cfg.loss)
     logs = {k: getattr(losses, k).detach() for k in

@@ -55,12 +55,14 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb", force: bool = True) -
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, force: bool = True) -> Path:
+    """Write ``data`` to ``path`` atomically."""
     with atomic_open(path, "wb", force=force) as f:
         f.write(data)
     return Path(path)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, force: bool = True) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"), force=force)
 
 
