@@ -15,12 +15,13 @@ batch 1) with token RMS against fine-step solutions (``sample_tokens`` Heun 64 f
 same schedule as the run judged); decoding with a small Inter-VAE; each speed lever alone.
 
 FLOPs per sequence = head.flops_per_eval() x head rows (CFG rows included) + backbone passes
-x one-pass FLOPs (from the layer shapes, :meth:`FlowModel.flops`).
+x one-pass FLOPs (torch's FlopCounterMode on one MAR pass; paper preset: 1.03 GFLOP).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -39,6 +40,9 @@ from hoflow.sampling.reference import default_reference_solver, mardm_counts, \
 from hoflow.sampling.schedule import mask_counts
 
 FAST = dict(solver="heun", steps=4, precision="bf16")     # the configuration we recommend
+# fast-path variants judged against the reference (speed and error) in the same run
+OURS_VARIANTS = (("bf16", "heun", 4), ("bf16", "heun", 6), ("bf16", "heun", 8),
+                 ("fp32", "heun", 4), ("fp32", "heun", 8))
 
 
 # =============================================================================================
@@ -47,8 +51,16 @@ FAST = dict(solver="heun", steps=4, precision="bf16")     # the configuration we
 
 
 def random_model(preset: str, device: torch.device, seed: int = 0, **overrides) -> FlowModel:
-    """A FlowModel with random weights; zero-initialised Linear layers (AdaLN modulations,
-    the head's output) get small random values so the velocity field is non-trivial."""
+    """A FlowModel with random weights for speed and solver-error measurements.
+
+    * zero-initialised Linear layers (AdaLN modulations, the head's output) get small random
+      values, so the velocity field is not identically zero;
+    * the head's time-embedding weights on frequencies above ~10 rad per unit τ are damped
+      (by (10/ω)²): DiT/SiT feed sin/cos(1000 τ ω_j) into the time MLP, and with random
+      weights those fast components make the field oscillate in τ, so that no solver
+      converges at its order — a trained flow's velocity is smooth in τ. Damping keeps the
+      random field smooth in τ, which makes the solver-error comparison meaningful.
+    """
     torch.manual_seed(seed)
     m = FlowModel(get_flow_config(preset, **overrides))
     g = torch.Generator().manual_seed(seed + 1)
@@ -58,6 +70,12 @@ def random_model(preset: str, device: torch.device, seed: int = 0, **overrides) 
                 mod.weight.copy_(torch.randn(mod.weight.shape, generator=g)
                                  * (0.5 / mod.in_features ** 0.5))
                 mod.bias.copy_(0.02 * torch.randn(mod.bias.shape, generator=g))
+        half = m.head.time_embed // 2
+        omega = 1000.0 * torch.exp(-math.log(10000.0) * torch.arange(half) / half)
+        damp = torch.clamp(10.0 / omega, max=1.0) ** 2
+        w = m.head.time_mlp[0].weight                    # (W, time_embed): [cos | sin] inputs
+        w[:, :half] *= damp
+        w[:, half:2 * half] *= damp
     return m.to(device).eval()
 
 
@@ -78,11 +96,30 @@ def make_inputs(model: FlowModel, batch: int, device: torch.device, seed: int = 
                   torch.argsort(torch.rand(batch, c.num_tokens, generator=g), dim=1))
 
 
+def backbone_pass_flops(model: FlowModel) -> int:
+    """FLOPs of one MAR pass over ONE sequence, counted by torch's FlopCounterMode (matmuls and
+    attention; the AdaLN modulation is computed once per sequence, not per token, which
+    ``FlowModel.flops`` does not model)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    c = model.cfg
+    dev = next(model.parameters()).device
+    with torch.no_grad(), FlopCounterMode(display=False) as fc:
+        model.mar(torch.zeros(1, c.num_tokens, c.token_dim, device=dev),
+                  torch.zeros(1, c.num_tokens, dtype=torch.bool, device=dev),
+                  torch.zeros(1, c.hidden, device=dev))
+    return int(fc.get_total_flops())
+
+
+_PASS_FLOPS: dict[int, int] = {}
+
+
 def seq_flops(model: FlowModel, head_rows: int, seq_passes: float, batch: int) -> float:
-    """FLOPs per sequence: head rows x per-row cost + backbone passes x one-pass cost.
-    ``seq_passes``: backbone passes over ONE sequence's rows (CFG counts 2 per iteration)."""
-    one_pass = model.flops(iterations=1, nfe=0, cfg=False)["backbone"]
-    return model.head.flops_per_eval() * head_rows / batch + one_pass * seq_passes
+    """FLOPs per sequence: head rows x head.flops_per_eval() + backbone passes x one-pass
+    FLOPs. ``seq_passes``: backbone passes over ONE sequence's rows (CFG: 2 per iteration)."""
+    if id(model) not in _PASS_FLOPS:
+        _PASS_FLOPS[id(model)] = backbone_pass_flops(model)
+    return model.head.flops_per_eval() * head_rows / batch + _PASS_FLOPS[id(model)] * seq_passes
 
 
 # =============================================================================================
@@ -199,27 +236,34 @@ def reference_comparison(b: Bench, preset: str, T: int = 18, cfg: float = 1.5):
                                   orders=x.orders)
     sync(b.device)
     t_ref = time.perf_counter() - t_start
-    ours = b.run(preset, T=T, cfg=cfg, **FAST)
     fine = dict(iterations=T, cfg=cfg, solver="heun", steps=b.args.fine_steps, noise=x.noise,
                 orders=x.orders)
     ours_fine = sample_tokens(m, x.e_text, x.e_bps, counts=mask_counts(L, T), **fine)
     ref_fine = sample_tokens(m, x.e_text, x.e_bps, counts=mardm_counts(L, T), **fine)
     scale = float(ours_fine.tokens.pow(2).mean().sqrt())
-    e_ours, e_ref = rms(ours["out"].tokens, ours_fine.tokens), rms(ref.tokens, ref_fine.tokens)
+    e_ref = rms(ref.tokens, ref_fine.tokens)
     ref_fl = seq_flops(m, ref.head_rows, ref.backbone_passes, 1)
     t = Table(["sampler", "s/seq", "head rows/seq", "FLOPs/seq", "token RMS vs own fine-step",
-               "relative"])
+               "relative", "speed-up vs reference", "error / reference's error"])
     t.add([f"reference (MARDM-style, fp32, {ref_solver} {ref_steps or 'adaptive'}, 2 passes, "
            "head on all masked)", fmt(t_ref), fmt(ref.head_rows), fmt_flops(ref_fl),
-           fmt(e_ref), fmt(e_ref / scale)])
-    t.add(["ours (bf16, Heun 4, 1 CFG pass, head on finalised only)", fmt(ours["s"]),
-           fmt(ours["rows"]), fmt_flops(ours["flops"]), fmt(e_ours), fmt(e_ours / scale)])
-    notes = [f"speed ratio reference / ours: {t_ref / ours['s']:.1f}x "
-             f"(target >= 30x); error ratio ours / reference: {e_ours / max(e_ref, 1e-12):.2f} "
-             "(target <= 1)",
-             f"fine-step solutions: sample_tokens, Heun {b.args.fine_steps} steps, fp32, on "
-             "each sampler's own schedule (ours: mask_counts; reference: mardm_counts); token "
-             f"RMS scale {scale:.3g}"]
+           fmt(e_ref), fmt(e_ref / scale), "1", "1"])
+    notes = []
+    for prec, solver, steps in OURS_VARIANTS:
+        ours = b.run(preset, T=T, cfg=cfg, solver=solver, steps=steps, precision=prec)
+        e = rms(ours["out"].tokens, ours_fine.tokens)
+        fast = (prec, solver, steps) == (FAST["precision"], FAST["solver"], FAST["steps"])
+        t.add([f"ours ({prec}, {solver} {steps}, 1 CFG pass, finalised only)"
+               + (" [default]" if fast else ""), fmt(ours["s"]), fmt(ours["rows"]),
+               fmt_flops(ours["flops"]), fmt(e), fmt(e / scale), f"{t_ref / ours['s']:.1f}x",
+               f"{e / max(e_ref, 1e-12):.2f}"])
+        if fast:
+            notes.append(f"default fast path ({prec}, {solver} {steps}): "
+                         f"{t_ref / ours['s']:.1f}x faster than the reference (target >= 30x), "
+                         f"error ratio {e / max(e_ref, 1e-12):.2f} (target <= 1)")
+    notes.append(f"fine-step solutions: sample_tokens, Heun {b.args.fine_steps} steps, fp32, "
+                 "on each sampler's own schedule (ours: mask_counts; reference: mardm_counts); "
+                 f"token RMS scale {scale:.3g}")
     return (f"Reference comparison ({preset}, T = {T}, CFG {cfg}, batch 1, same noise and "
             "orders)", t), notes
 

@@ -91,14 +91,16 @@ class FusedHeadVelocity(nn.Module):
         y = self._linear(F.silu(self._linear(temb, "t0")), "t2") + self._linear(cin, "cond")
         mods = F.linear(F.silu(y), self.mod_w, self.mod_b)             # (N, depth*3W + 2W)
         W = self.width
-        h = self._linear(xin, "in")
+        # the residual stream and the norms stay fp32; only the matmuls run in ``cdt``
+        # (a bf16 residual stream roughly doubles the token error at 16 blocks)
+        h = self._linear(xin, "in").float()
         for i, blk in enumerate(self.head.blocks):
             shift, scale, gate = mods[:, 3 * W * i: 3 * W * (i + 1)].chunk(3, dim=-1)
-            u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale)
+            u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale).to(cdt)
             h = h + gate * self._linear(F.silu(self._linear(u, f"m{i}a")), f"m{i}b")
         shift, scale = mods[:, 3 * W * len(self.head.blocks):].chunk(2, dim=-1)
-        out = self._linear(modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps),
-                                    shift, scale), "out")
+        u = modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps), shift, scale)
+        out = self._linear(u.to(cdt), "out")
         return out.to(x.dtype)
 
 
