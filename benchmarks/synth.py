@@ -59,7 +59,7 @@ def render_preview(motion_file: str | Path, png: str | Path, hand=None) -> Path:
     plt.tight_layout()
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
-    plt.savefig(png, dpi=70)
+    plt.savefig(png, dpi=60)
     plt.close(fig)
     return png
 

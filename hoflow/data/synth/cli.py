@@ -61,4 +61,6 @@ def run(args: argparse.Namespace) -> int:
           f"{report['elapsed_s']:.1f} s ({report['sequences_per_s']} seq/s); grasp rejection "
           f"{100 * report['grasp_rejection_rate']:.1f} %, sequence gate rejection "
           f"{100 * report['sequence_rejection_rate']:.1f} %")
+    for why in c.get("skipped", []):
+        print(f"skipped object: {why}")
     return 0

@@ -59,7 +59,7 @@ class SynthConfig:
     table_z: float = 0.5
     hand: str = "builtin"            # 'builtin' | 'mano' | 'module:callable' returning a HandModel
     mano_dir: str | None = None
-    max_grasp_attempts: int = 60     # grasp placements tried per sequence slot
+    max_grasp_attempts: int = 40     # grasp placements tried per sequence slot
     max_tries: int = 4               # sequences drawn per slot when quality gates reject them
     intents: tuple = INTENTS
 
@@ -271,7 +271,13 @@ def _object_sequences(job) -> dict:
             continue
         if obj is None:
             gh = _hand(cfg)
-            obj = _make_object(spec, cfg, index)
+            try:
+                obj = _make_object(spec, cfg, index)
+            except InputError as e:     # a user mesh failing the scale check: skip it, say why
+                counts["skipped_objects"] = counts.get("skipped_objects", 0) + 1
+                counts.setdefault("skipped", []).append(str(e))
+                counts["failed_slots"] += cfg.per_object - k
+                break
             sampler = GraspSampler(gh, obj.vertices, obj.faces)
             evaluator = ObjectEvaluator(obj.vertices, obj.faces, protocol=_gate_protocol())
         rng = np.random.default_rng([cfg.seed, index, k])
@@ -366,7 +372,7 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
     counts: dict = {}
     for r in results:
         for k, v in r["counts"].items():
-            counts[k] = counts.get(k, 0) + v
+            counts[k] = counts.get(k, [] if isinstance(v, list) else 0) + v
     made = counts.get("sequences", 0)
     drawn = made + counts.get("gate_rejected", 0)
     report = {
