@@ -89,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     slots = args.num_objects * args.per_object
     by_reason = {k[6:]: v for k, v in c.items() if k.startswith("grasp_") and k not in
                  ("grasp_attempts", "grasp_rejected", "grasp_ok")}
-    intents = {}
+    intents, fams = {}, {}
     for s in seqs:
         intents[s["intent"]] = intents.get(s["intent"], 0) + 1
+        fams[s["category"]] = fams.get(s["category"], 0) + 1
     src = args.objects or "procedural (12 families)"
     lines = [
         "# Synthetic generator: throughput and rejection rate\n",
@@ -121,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "Grasp rejections by reason: " + ", ".join(
         f"{k} {v}" for k, v in sorted(by_reason.items(), key=lambda x: -x[1])) + ".",
         "Intents written: " + ", ".join(f"{k} {v}" for k, v in sorted(intents.items())) + ".",
+        "Sequences per object category: " + ", ".join(f"{k} {v}" for k, v in sorted(fams.items()))
+        + f" (of {args.per_object} slots per object).",
         "Gates: penetration <= 5 mm on every frame; contact ratio (signed distance <= 4.5 mm) "
         "> 1 % on every holding frame; object >= -1 mm and hand >= -3 mm relative to the table."]
     text = "\n".join(lines) + "\n"

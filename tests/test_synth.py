@@ -221,3 +221,32 @@ def test_generated_sequences_pass_gates_independently(synth_run):
         grasp_wrist = hv[m0, 0]
         assert 0.1 < np.linalg.norm(hv[0].mean(0) - hv[m0].mean(0)) < 0.4
         assert hp.contact[held].all() and grasp_wrist.shape == (3,)
+
+
+@pytest.mark.parametrize("intent", INTENTS)
+def test_trajectories_for_every_intent(intent):
+    """Planner only (no hand): support-plane start, 15-30 cm approach, attachment while
+    holding, the object never under the table, 'place' puts it back and lets go."""
+    from hoflow.data.synth.trajectory import plan_trajectory
+    table = 0.5
+    O0 = rigid(Rotation.from_rotvec([0, 0, 0.7]).as_matrix(), np.array([0.02, -0.01, table + 0.05]))
+    G = rigid(Rotation.from_rotvec([1.2, 0.1, -0.4]).as_matrix(), np.array([0.0, 0.0, 0.12]))
+    box = np.array([[x, y, z] for x in (-.04, .04) for y in (-.03, .03) for z in (-.05, .05)])
+    tr = plan_trajectory(intent, O0, G, np.array([0, 0, 1.0]), np.random.default_rng(1),
+                         reach=0.15, table_z=table, num_frames=160)
+    assert tr.object_pose.shape == (160, 4, 4) and tr.closure.shape == (160,)
+    np.testing.assert_allclose(tr.object_pose[: tr.phases["close"][1] + 1] - O0, 0.0, atol=1e-12)
+    d0 = np.linalg.norm(tr.hand_pose_rigid[0, :3, 3] - (O0 @ G)[:3, 3])
+    assert 0.15 - 1e-9 <= d0 <= 0.30 + 1e-9
+    held = np.flatnonzero(tr.holding)
+    assert len(held) > 40 and np.all(np.diff(held) == 1)              # one contiguous hold
+    rel = np.einsum("nij,njk->nik", np.linalg.inv(tr.object_pose[held]), tr.hand_pose_rigid[held])
+    np.testing.assert_allclose(rel - G, 0.0, atol=1e-9)
+    z = np.einsum("nij,vj->nvi", tr.object_pose[:, :3, :3], box)[..., 2] + tr.object_pose[:, None, 2, 3]
+    assert z.min() >= table - 1e-9
+    assert tr.object_pose[held, 2, 3].max() - O0[2, 3] > (0.05 if intent in ("move", "place") else 0.1)
+    if intent == "place":
+        assert not tr.holding[-1] and tr.closure[-1] < 0.5
+        np.testing.assert_allclose(tr.object_pose[-1, 2, 3], O0[2, 3], atol=1e-12)
+    # smooth: per-frame position steps bounded (no teleporting; shake is the fastest)
+    assert np.abs(np.diff(tr.object_pose[:, :3, 3], axis=0)).max() < 0.03
