@@ -168,3 +168,19 @@ def test_ablation_variants_pose_and_parallel(store):
     assert pipe.cfg.iterations == 1
     pipe.generate("lift the box", str(store / "box.obj"))
     assert pipe.last_stats.head_rows == F // 4 * 2 * 2 * pipe.cfg.ode_steps  # one iteration
+
+
+@pytest.mark.slow
+def test_bundle_is_small_and_generates_like_the_run(store):
+    from hoflow.pipeline import Pipeline
+    from hoflow.training.bundle import bundle
+
+    src = store / "flow" / "last.pt"
+    if not src.exists():
+        pytest.skip("needs test_chain_tiny's flow run")
+    out = bundle(src, store / "bundle.pt")
+    assert out.stat().st_size < src.stat().st_size
+    a = Pipeline.from_pretrained(src).generate("lift the box", str(store / "box.obj"), seed=1)
+    b = Pipeline.from_pretrained(out).generate("lift the box", str(store / "box.obj"), seed=1)
+    # float16 storage: same motion up to weight rounding
+    np.testing.assert_allclose(a[0].object_pose, b[0].object_pose, atol=5e-3)

@@ -1,0 +1,16 @@
+"""Test-session settings.
+
+The suite is many small tensor ops: with two intra-op threads per process on a 2-core machine
+(and torchrun's subprocesses alongside) threads mostly wait on each other. One thread is
+several times faster here and makes timings steady; subprocesses inherit it.
+"""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
