@@ -6,19 +6,22 @@ rest joints, joint limits and a few forward passes (:class:`GraspHand`, built on
 
 Algorithm (object canonical frame, z up, object resting on the plane z = min object z):
 
-1. Sample a palm point p on the surface (area-weighted) whose normal n is not facing down and
-   which is at least 1.5 cm above the plane. The palm faces -n; the fingers point along the
-   object's thinnest direction in the tangent plane (so they wrap around it), +-35 deg noise.
-2. Slide the open hand along n and keep the first offset where the whole hand clears the
-   surface by a sampled gap (2-15 mm; small = power grasp, large = fingertip grasp).
-3. Close each finger along its closing path (joint-limit flexion; for the thumb several paths
+1. Sample a palm point p on the surface (area-weighted) whose normal n is not facing down, is
+   at least 1.5 cm above the plane and is exposed (4 cm out along n is free space, so not the
+   inside of a cup). The palm faces -n; the fingers point along the object's thinnest
+   tangent direction (so they wrap around it), random sign, ~20 deg (1 sd) noise.
+2. Slide the open hand (thumb abducted) along n and keep the first offset where the whole
+   hand clears the object and the table by a sampled gap (2-12 mm).
+3. Close each finger along its closing path (joint-limit flexion; for the thumb six paths
    toward different opposition targets). The finger vertices along every path are tabulated
    once per hand at 121 levels (the fingers are independent kinematic chains, so any
    combination of per-finger levels is read from the tables without a forward pass). Per
    finger: the first coarse level (every 10th) with a vertex within ``CONTACT_EPS`` of the
    object (or the table, an obstacle), then the deepest fine level around it whose squeeze
-   into the surface stays under 0.5-2 mm (soft finger pads). One contacting thumb path is
-   drawn at random.
+   into the surface stays under 0.5-2 mm (soft finger pads). A finger *touches* when its
+   distal pad (within 4.5 cm of the tip) is within ``CONTACT_EPS``; the thumb path whose
+   contact best opposes the fingers is kept. If the thumb and two fingers do not touch, or do
+   not oppose, the same palm placement is retried once with the hand turned 180 deg about n.
 4. Verify with exact signed distances (:class:`hoflow.geometry.distance.MeshSDF`): reject when
    the deepest hand vertex is more than ``MAX_PENETRATION`` (5 mm) inside the object, when the
    thumb and at least two other fingers are not in contact, when the thumb does not oppose the
@@ -26,9 +29,9 @@ Algorithm (object canonical frame, z up, object resting on the plane z = min obj
    projected on the plane across the approach direction: the palm takes the load along it),
    or when the hand dips more than 2 mm below the support plane.
 
-The search uses a trilinear SDF grid (:class:`hoflow.geometry.sdf_grid.SDFGrid`, ~4 mm cells)
-(~5 mm cells) for speed;
-only the acceptance test uses exact distances. Deterministic given the rng.
+The search uses a trilinear SDF lattice (:class:`hoflow.geometry.sdf_grid.SDFGrid`, ~5 mm
+cells, at most 40^3 nodes) for speed; only the acceptance test uses exact distances.
+Deterministic given the rng.
 """
 
 from __future__ import annotations
@@ -264,6 +267,7 @@ class GraspSampler:
         self.area = 0.5 * np.linalg.norm(cr, axis=1)
         self.face_normals = cr / np.maximum(2 * self.area[:, None], 1e-12)
         self.centroid = (tri.mean(1) * self.area[:, None]).sum(0) / self.area.sum()
+        self.palm_weights = self._palm_faces()
 
     def _grid(self, res: int, padding: float, band: float) -> SDFGrid:
         """SDF lattice over the bbox + padding. Nodes farther than ``band`` from the surface
@@ -283,22 +287,30 @@ class GraspSampler:
         return self.grid.sample(torch.as_tensor(pts, dtype=torch.float32)).numpy()
 
     # -- candidate placement -----------------------------------------------------------------
-    def _surface_point(self, rng: np.random.Generator):
-        ok = (self.face_normals[:, 2] > -0.3)
+    def _palm_faces(self) -> np.ndarray:
+        """Sampling weights (F,) of faces a palm can be placed against: not facing down, not
+        at the table, and exposed (4 cm out along the normal is >= 2.5 cm from the object,
+        which excludes the inside of cups and bowls and narrow gaps)."""
         tri = self.v[self.f]
-        ok &= tri.mean(1)[:, 2] > self.table_z + 0.015
+        c = tri.mean(1)
+        ok = (self.face_normals[:, 2] > -0.3) & (c[:, 2] > self.table_z + 0.015)
+        ok &= self.sdf_fast(c + 0.04 * self.face_normals) >= 0.025
         if not ok.any():
             ok[:] = True
         w = self.area * ok
-        fi = int(rng.choice(len(self.f), p=w / w.sum()))
+        return w / w.sum()
+
+    def _surface_point(self, rng: np.random.Generator):
+        fi = int(rng.choice(len(self.f), p=self.palm_weights))
+        tri = self.v[self.f[fi]]
         r1, r2 = rng.random(), rng.random()
         s = np.sqrt(r1)
-        p = (1 - s) * tri[fi, 0] + s * (1 - r2) * tri[fi, 1] + s * r2 * tri[fi, 2]
+        p = (1 - s) * tri[0] + s * (1 - r2) * tri[1] + s * r2 * tri[2]
         return p, self.face_normals[fi]
 
     def _orientation(self, n: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Rotation taking the rest palm normal to -n and the finger direction along the
-        object's thinnest tangent direction (random sign, +-35 deg)."""
+        object's thinnest tangent direction (random sign, ~20 deg noise)."""
         # Tangent basis and the object's width along tangent directions through the centroid.
         a = _unit(np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0]))
         b = np.cross(n, a)
@@ -321,20 +333,30 @@ class GraspSampler:
     def attempt(self, rng: np.random.Generator) -> tuple[Grasp | None, str]:
         """One placement + closing + acceptance test -> (grasp or None, reason)."""
         cand, why = self.search(rng)
+        if why in ("no_opposition", "few_contacts"):
+            # Same palm point, hand turned 180 deg about the normal: the thumb and fingers
+            # swap sides, which often turns a failed closure into an opposed one.
+            p, n, R = cand["placement"]
+            flip = 2.0 * np.outer(n, n) - np.eye(3)               # rotation by pi about n
+            cand2, why2 = self.search(rng, (p, n, flip @ R))
+            if why2 == "ok":
+                cand, why = cand2, why2
         if why != "ok":
             return None, why
         return self._verify(cand["R"], cand["t"], cand["levels"], cand["n"], cand["thumb_path"])
 
-    def search(self, rng: np.random.Generator) -> tuple[dict, str]:
+    def search(self, rng: np.random.Generator, placement=None) -> tuple[dict, str]:
         """Placement and finger closing on the SDF grid -> (candidate dict, reason); reason
         'ok' means it is worth the exact acceptance test. The candidate holds R (3,3), t (3,),
-        levels (5,), thumb_path, n (3,) when the search got that far."""
+        levels (5,), thumb_path, n (3,) and placement (p, n, R) when the search got that far.
+        ``placement`` (p (3,), n (3,), R (3,3)) skips step 1."""
         gh = self.gh
         open_v = gh.open_vertices
         # 1. Draw placements until the open hand clears the table (cheap, no distances).
-        for _ in range(12):
-            p, n = self._surface_point(rng)
-            R = self._orientation(n, rng)
+        for _ in range(12 if placement is None else 1):
+            p, n, R = placement or (*self._surface_point(rng), None)
+            if placement is None:
+                R = self._orientation(n, rng)
             if ((open_v - gh.palm_center) @ R.T + p + 0.01 * n)[:, 2].min() > self.table_z + 0.003:
                 break
         else:
@@ -381,7 +403,8 @@ class GraspSampler:
         # Early rejections from the grid search (cheap): thumb + two fingers must touch.
         thumbs = [k for k in range(len(gh.paths["thumb"])) if touched["thumb", k]]
         others = [f for f in FINGERS[1:] if touched[f, 0]]
-        cand = {"R": R, "t": t, "n": n, "thumb_path": thumbs[0] if thumbs else 0}
+        cand = {"R": R, "t": t, "n": n, "thumb_path": thumbs[0] if thumbs else 0,
+                "placement": (p, n, R)}
         cand["levels"] = np.array([level[f, cand["thumb_path"] if f == "thumb" else 0]
                                    for f in FINGERS])
         if not thumbs or len(others) < 2:
