@@ -143,7 +143,8 @@ class Bench:
         key = (preset, precision, tuple(sorted(levers.items())))
         if key not in self.samplers:
             kw = dict(levers)
-            if levers and levers.get("fused", True):   # share the base's fused weight copy
+            if levers and levers.get("fused", True) and not levers.get("compile") and \
+                    "prepack" not in levers:           # share the base's fused weight copy
                 kw["fused_head"] = self.sampler(preset, precision).fused_head
             self.samplers[key] = FastSampler(self.model(preset), precision=precision, **kw)
         return self.samplers[key]
@@ -294,7 +295,8 @@ def levers(b: Bench, preset: str, compile_head: bool):
     """The fast configuration with each lever turned OFF in turn (and compile turned ON)."""
     base = b.run(preset, T=18, **FAST)
     t = Table(["variant", "s/seq", "head rows/seq", "lever's speed-up"])
-    t.add(["fast path: bf16, fused, Heun 4, finalised-only, 1 CFG pass, no sync",
+    t.add(["fast path: bf16, fused + prepacked head, Heun 4, finalised-only, 1 CFG pass, "
+           "no sync",
            fmt(base["s"]), fmt(base["rows"]), "1 (baseline)"])
     variants = [
         ("head on all masked tokens (finalised_only=False)",
@@ -303,6 +305,7 @@ def levers(b: Bench, preset: str, compile_head: bool):
         ("two passes for CFG (backbone and head)", dict(cfg_batched=False, **FAST)),
         ("fp32 instead of bf16 autocast", dict(solver="heun", steps=4, precision="fp32")),
         ("unfused head (the model's own velocity)", dict(fused=False, **FAST)),
+        ("fused head without oneDNN weight prepacking", dict(prepack=False, **FAST)),
         ("a host sync per head evaluation", dict(host_sync=True, **FAST)),
     ]
     for name, kw in variants:

@@ -83,6 +83,20 @@ def test_fast_bf16_close_to_fp32():
     torch.testing.assert_close(again.tokens, out.tokens, rtol=0, atol=0)
 
 
+def test_prepacked_head_matches_plain_linears():
+    m = _model()
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(5, m.cfg.token_dim, generator=g)
+    cond = torch.randn(5, m.cfg.hidden, generator=g)
+    tau = torch.full((5,), 0.7)
+    for dt in (None, torch.bfloat16):
+        plain = FusedHeadVelocity(m.head, dt, prepack=False)(x, tau, cond)
+        packed_head = FusedHeadVelocity(m.head, dt, prepack=True)
+        if not packed_head.prepacked:
+            pytest.skip("no oneDNN linear prepacking in this torch build")
+        torch.testing.assert_close(packed_head(x, tau, cond), plain, rtol=1e-4, atol=1e-4)
+
+
 def test_bad_precision_is_input_error():
     from hoflow.errors import InputError
     with pytest.raises(InputError, match="precision"):

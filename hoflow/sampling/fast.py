@@ -9,6 +9,8 @@ type, same arguments), each switchable on its own so the benchmarks can measure 
   layer's) come from ONE matmul with the stacked weights (1 kernel instead of depth + 1; the
   same FLOPs). The time embedding is computed for one row and broadcast, because the
   fixed-step solvers pass the same τ to every row.
+* ``prepack`` (CPU default): the fused head's weights are reordered once into oneDNN's
+  blocked layout, so a linear over a few rows does not re-block the weight on every call.
 * ``compile=True``: ``torch.compile`` of the (fused) velocity function after construction;
   :attr:`FastSampler.compile_seconds` reports the first-call cost separately.
 * ``cfg_batched=False`` / ``host_sync=True`` exist only to measure those levers by turning them
@@ -55,7 +57,7 @@ class FusedHeadVelocity(nn.Module):
     """
 
     def __init__(self, head: FlowHead, weight_dtype: torch.dtype | None = None,
-                 uniform_tau: bool = True):
+                 uniform_tau: bool = True, prepack: bool = False):
         super().__init__()
         self.head, self.uniform_tau = head, uniform_tau
         self.width = head.in_proj.out_features
@@ -78,9 +80,29 @@ class FusedHeadVelocity(nn.Module):
                 wk, bk = wk.to(weight_dtype), bk.to(weight_dtype)
             self.register_buffer(f"w_{k}", wk)
             self.register_buffer(f"b_{k}", bk)
+        # oneDNN-prepacked weights (CPU): at a few rows per call a plain linear re-reads and
+        # re-blocks the weight every call; a prepacked one is ~3x faster (not buffers: opaque
+        # mkldnn tensors, rebuilt on this object only)
+        self._packed: dict[str, Tensor] = {}
+        if prepack:
+            try:
+                for k in list(names) + ["mod"]:
+                    w = self.mod_w if k == "mod" else getattr(self, f"w_{k}")
+                    self._packed[k] = torch.ops.mkldnn._reorder_linear_weight(w, 4)
+            except Exception:   # noqa: BLE001 - no oneDNN build / op: plain linears
+                self._packed = {}
+
+    @property
+    def prepacked(self) -> bool:
+        return bool(self._packed)
 
     def _linear(self, x: Tensor, key: str) -> Tensor:
-        return F.linear(x, getattr(self, f"w_{key}"), getattr(self, f"b_{key}"))
+        bias = self.mod_b if key == "mod" else getattr(self, f"b_{key}")
+        if self._packed:
+            return torch.ops.mkldnn._linear_pointwise(x.contiguous(), self._packed[key], bias,
+                                                     "none", [], "")
+        w = self.mod_w if key == "mod" else getattr(self, f"w_{key}")
+        return F.linear(x, w, bias)
 
     def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
         """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
@@ -89,7 +111,7 @@ class FusedHeadVelocity(nn.Module):
         t = tau[:1] if self.uniform_tau else tau       # fixed-step solvers: one τ for all rows
         temb = timestep_embedding(t, self.head.time_embed).to(cdt)
         y = self._linear(F.silu(self._linear(temb, "t0")), "t2") + self._linear(cin, "cond")
-        mods = F.linear(F.silu(y), self.mod_w, self.mod_b)             # (N, depth*3W + 2W)
+        mods = self._linear(F.silu(y), "mod")                          # (N, depth*3W + 2W)
         W = self.width
         # the residual stream and the norms stay fp32; only the matmuls run in ``cdt``
         # (a bf16 residual stream roughly doubles the token error at 16 blocks)
@@ -171,6 +193,7 @@ class FastSampler:
             :attr:`compile_error` set, if compilation fails).
         compile_mode: passed to torch.compile (e.g. 'reduce-overhead' = CUDA graphs on GPU).
         cfg_batched / host_sync: lever switches, see the module docstring.
+        prepack: oneDNN-prepacked head weights (default: on CPU without compile).
         fused_head: reuse another sampler's :class:`FusedHeadVelocity` (same model and
             precision) instead of building a new weight copy.
     """
@@ -178,7 +201,7 @@ class FastSampler:
     def __init__(self, model: nn.Module, *, precision: str = "bf16", fused: bool = True,
                  compile: bool = False, compile_mode: str | None = None,
                  cfg_batched: bool = True, host_sync: bool = False,
-                 fused_head: FusedHeadVelocity | None = None):
+                 fused_head: FusedHeadVelocity | None = None, prepack: bool | None = None):
         if precision not in PRECISIONS:
             raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
                              got=repr(precision))
@@ -186,7 +209,9 @@ class FastSampler:
         self.precision, self.dtype = precision, PRECISIONS[precision]
         self.device = next(model.parameters()).device
         if fused:
-            vel = fused_head or FusedHeadVelocity(model.head, self.dtype)
+            if prepack is None:
+                prepack = self.device.type == "cpu" and not compile
+            vel = fused_head or FusedHeadVelocity(model.head, self.dtype, prepack=prepack)
             self.fused_head = vel
         else:
             vel, self.fused_head = model.head.velocity, None
