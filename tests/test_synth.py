@@ -250,3 +250,29 @@ def test_trajectories_for_every_intent(intent):
         np.testing.assert_allclose(tr.object_pose[-1, 2, 3], O0[2, 3], atol=1e-12)
     # smooth: per-frame position steps bounded (no teleporting; shake is the fastest)
     assert np.abs(np.diff(tr.object_pose[:, :3, 3], axis=0)).max() < 0.03
+
+
+def test_quality_gates_reject_penetration_and_missing_contact():
+    """The gates can fail: a 'hand' (small sphere) sunk 8 mm into a box, or hovering 2 cm away."""
+    from hoflow.data.synth.generate import _gate_protocol, quality_gates
+    from hoflow.metrics.contact import ObjectEvaluator
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
+    ev = ObjectEvaluator(box.vertices, box.faces, protocol=_gate_protocol())
+    n = 4
+    pose = np.tile(np.eye(4), (n, 1, 1))
+    pose[:, 2, 3] = 0.55
+    holding = np.ones(n, bool)
+    faces = np.asarray(ball.faces)
+
+    def run(z_centre):        # ball centre height above the box top (object frame)
+        local = np.repeat((ball.vertices + [0, 0, 0.05 + z_centre])[None], n, 0)
+        world = local + pose[:, None, :3, 3]
+        return quality_gates(local, world, pose, holding, ev, faces, box.vertices, 0.5)
+
+    ok, why, stats, contact = run(0.02 - 0.008)          # 8 mm inside the top face
+    assert not ok and why == "penetration" and abs(stats["max_penetration_mm"] - 8.0) < 0.5
+    ok, why, _, contact = run(0.04)                       # 2 cm above it: no contact
+    assert not ok and why == "low_contact" and not contact.any()
+    ok, why, stats, contact = run(0.02 + 0.001)           # resting on it, 1 mm gap
+    assert ok and why == "ok" and contact.all() and stats["evaluated_frames"] == 1
