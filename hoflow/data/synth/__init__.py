@@ -8,6 +8,12 @@
 * :mod:`~hoflow.data.synth.cli`: ``hoflow data synth``
 """
 
-from hoflow.data.synth.generate import SynthConfig, synthesize
-
 __all__ = ["SynthConfig", "synthesize"]
+
+
+def __getattr__(name: str):
+    # Lazy: `hoflow data --help` imports the CLI module of this package; keep torch out of it.
+    if name in __all__:
+        from hoflow.data.synth import generate
+        return getattr(generate, name)
+    raise AttributeError(name)
