@@ -211,7 +211,7 @@ def build_sequence(obj, sampler, gh, evaluator, rng: np.random.Generator, cfg: S
     O0 = rigid(yaw, np.array([xy[0], xy[1], z]))
     reach = float(np.linalg.norm(np.concatenate([obj.vertices, grasp.vertices]), axis=1).max())
     traj = plan_trajectory(intent, O0, grasp.hand_in_object, grasp.approach_dir, rng, reach,
-                           table_z=cfg.table_z, num_frames=cfg.num_frames)
+                           table_z=cfg.table_z, num_frames=cfg.num_frames, fps=cfg.fps)
     poses, hv_world, hv_local = posed_hand(gh, traj, grasp)
     go, transl = hand_params_from_rigid(traj.hand_pose_rigid, gh.j0)
     ok, why, stats, contact = quality_gates(hv_local, hv_world, traj.object_pose, traj.holding,

@@ -174,7 +174,8 @@ def _manipulation_keys(intent: str, O0: np.ndarray, f: int, end: int, lift_min: 
 
 def plan_trajectory(intent: str, object_start: np.ndarray, hand_in_object: np.ndarray,
                     approach_dir: np.ndarray, rng: np.random.Generator, reach: float,
-                    table_z: float = TABLE_Z, num_frames: int = DEFAULT_FRAMES) -> Trajectory:
+                    table_z: float = TABLE_Z, num_frames: int = DEFAULT_FRAMES,
+                    fps: float = DEFAULT_FPS) -> Trajectory:
     """Plan one sequence.
 
     Args:
@@ -185,7 +186,8 @@ def plan_trajectory(intent: str, object_start: np.ndarray, hand_in_object: np.nd
             (the hand arrives moving along ``-approach_dir``).
         reach: radius (m) of a sphere about the object origin holding the object and the
             grasping hand; rotations are only done once lifted by more than that.
-        rng: seeded generator; table_z: plane height; num_frames: N.
+        rng: seeded generator; table_z: plane height; num_frames: N; fps: frame rate (the
+            segment timing is in frames; fps sets the shake frequency, 1.5-2.5 Hz).
     """
     n = num_frames
     # Segment boundaries as fractions of N (160 frames: rest 0-~6, approach to ~45, close ~60).
@@ -213,7 +215,7 @@ def plan_trajectory(intent: str, object_start: np.ndarray, hand_in_object: np.nd
         env = np.clip(t / 6.0, 0, 1) * np.clip((n - 1 - np.arange(n)) / 6.0, 0, 1)
         env[t < 0] = 0.0
         axis = np.array([0.0, 0.0, 1.0]) if rng.random() < 0.5 else _horizontal(rng)
-        freq = rng.uniform(1.5, 2.5) / DEFAULT_FPS                # cycles per frame
+        freq = rng.uniform(1.5, 2.5) / fps                        # cycles per frame
         obj[:, :3, 3] += (rng.uniform(0.03, 0.05) * env * np.sin(2 * np.pi * freq * t))[:, None] * axis
 
     holding = np.zeros(n, dtype=bool)
