@@ -17,6 +17,7 @@ started again with the same settings (finished files are skipped).
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """Add the ``hoflow data synth`` options to ``p``."""
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--num-objects", type=int, default=12, metavar="N",
                    help="objects to use: procedural ones cycling through the 12 families, or "
@@ -39,6 +40,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Generate the dataset and print a one-line summary; returns the exit code."""
     from hoflow.data.synth.generate import synthesize
     from hoflow.errors import InputError
 

@@ -112,6 +112,7 @@ def _category(spec) -> str:
 
 
 def file_name(index: int, category: str, k: int) -> str:
+    """Motion file name of sample ``k`` of object ``index``: '<index>_<category>_<k>.npz'."""
     safe = "".join(c if c.isalnum() else "-" for c in category)[:32]
     return f"{index:05d}_{safe}_{k:03d}.npz"
 

@@ -61,6 +61,7 @@ class SynthObject:
         return self.vertices.max(0) - self.vertices.min(0)
 
     def trimesh(self) -> trimesh.Trimesh:
+        """The mesh as an (unprocessed) ``trimesh.Trimesh``."""
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
