@@ -1,6 +1,6 @@
 """The synthetic-data quality protocol, end to end at a fixed budget, as one command.
 
-    python -m benchmarks.quality --workdir runs/quality            # ~2 h on a 2-core CPU (est.)
+    python -m benchmarks.quality --workdir runs/quality            # ~2 h on 2 cores (estimated)
     python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, < 10 min
     python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
 
@@ -38,11 +38,13 @@ from hoflow.errors import HoflowError, InputError
 
 PROTOCOLS = ("exact", "latenthoi")
 
-# budgets: full (about two hours on 2 cores, estimated from the training benchmark) and quick
+# budgets: full (about two hours on a quiet 2-core CPU, ESTIMATED from benchmarks.training on
+# a loaded machine: small VAE ~1.2 items/s, small flow ~5-7 items/s at batch 16, 160 frames;
+# check the step-time table of a real run) and quick (a smoke run of the whole chain)
 BUDGETS = {
-    "full": dict(num_objects=24, per_object=6, frames=160, held_out=0.25, vae_preset="small",
-                 flow_preset="small", vae_steps=1500, flow_steps=3000, batch=16,
-                 flow_batch=32, warmup=100, num_samples=4, max_pairs=None),
+    "full": dict(num_objects=16, per_object=6, frames=160, held_out=0.25, vae_preset="small",
+                 flow_preset="small", vae_steps=400, flow_steps=300, batch=16,
+                 flow_batch=32, warmup=50, num_samples=4, max_pairs=16),
     "quick": dict(num_objects=6, per_object=2, frames=40, held_out=0.34, vae_preset="tiny",
                   flow_preset="tiny", vae_steps=4, flow_steps=4, batch=4, flow_batch=4,
                   warmup=1, num_samples=2, max_pairs=2),
@@ -245,7 +247,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "(its steps are redone unless --reuse)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1, help="synth worker processes")
+    p.add_argument("--workers", type=int, default=2, help="synth worker processes (2)")
     p.add_argument("--threads", type=int, default=None, help="OMP threads of each step")
     p.add_argument("--no-r1", action="store_true", help="skip the pose-space R1 row")
     for k in ("vae_steps", "flow_steps", "num_objects", "per_object", "num_samples"):
