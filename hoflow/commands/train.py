@@ -22,7 +22,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_training_args(v, lr=2e-4, min_lr=2e-5)
     v.add_argument("--hand", choices=("builtin", "mano"), default="builtin")
     v.add_argument("--mano-dir", default=None)
-    v.add_argument("--no-augment", action="store_true", help="no random global rotations")
+    v.add_argument("--augment", choices=("so3", "z", "none"), default="so3",
+                   help="random global rotation of each sequence: uniform SO(3) (the paper), "
+                   "about the up axis only, or none (default so3)")
     f = sub.add_parser("flow", help="train the masked autoregressive flow model",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(f, lr=1e-4, min_lr=1e-5)
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
 
         t = train_vae(args.data, args.out, args.preset, train=train_config(args),
                       hand=args.hand, mano_dir=args.mano_dir, init=args.init,
-                      resume=args.resume, force=args.force, augment=not args.no_augment,
+                      resume=args.resume, force=args.force, augment=args.augment,
                       overrides=over, progress=not args.no_progress)
     else:
         from hoflow.errors import InputError

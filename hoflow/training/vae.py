@@ -60,9 +60,12 @@ def load_vae(path: str | Path, device: str | torch.device = "cpu", use_ema: bool
 def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
               train: TrainConfig | None = None, hand: str = "builtin",
               mano_dir: str | None = None, init: str | None = None, resume: bool = False,
-              force: bool = False, augment: bool = True, overrides: dict | None = None,
+              force: bool = False, augment: bool | str = True, overrides: dict | None = None,
               progress: bool = True) -> Trainer:
-    """Train (or resume / fine-tune) an Inter-VAE on the ``train`` split of a store."""
+    """Train (or resume / fine-tune) an Inter-VAE on the ``train`` split of a store.
+
+    ``augment``: True / 'so3' (uniform random rotations, the paper), 'z' (about the up axis
+    only, easier for short runs on z-up data), False / 'none'."""
     store = Store(data)
     cfg = get_vae_config(preset, frames=store.frames, **(overrides or {}))
     if resume and (Path(out) / "last.pt").exists():   # the run's own config wins on resume
@@ -73,7 +76,8 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     trainer = Trainer(model, vae_loss_fn, items, train or TrainConfig(), out, kind=KIND,
                       model_config={"vae": cfg.to_dict(), "hand": hand},
                       init=init, resume=resume, force=force, progress=progress,
-                      augment=RandomRotation(rest) if augment else None,
+                      augment=None if augment in (False, "none") else RandomRotation(
+                          rest, axis="z" if augment == "z" else None),
                       extra={"data": str(data)})
     trainer.fit()
     return trainer
