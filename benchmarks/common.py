@@ -137,6 +137,22 @@ def machine_info(device: torch.device | str = "cpu") -> str:
     return "; ".join(parts)
 
 
+def busy_warning() -> str | None:
+    """A warning when other work occupies the cores torch's threads want: OpenMP threads then
+    spin at barriers waiting for a descheduled peer, and few-row matmuls get 10-20x slower
+    (measured here: a 4 x 1792 x 1792 bf16 linear took 7.6 ms on 2 threads with the other core
+    busy, 0.32 ms on 1 thread)."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return None
+    n = torch.get_num_threads()
+    if n > 1 and load > 0.5 * (os.cpu_count() or 1):
+        return (f"machine busy (load {load:.1f}, {n} torch threads): timings are unreliable; "
+                "rerun on a quiet machine or with --threads 1")
+    return None
+
+
 # =============================================================================================
 # Tables and reports
 # =============================================================================================

@@ -29,8 +29,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from benchmarks.common import (Table, command_line, fmt, fmt_flops, machine_info, matmul_peak,
-                               render_report, resolve_device, save_report, sync, time_call)
+from benchmarks.common import (Table, busy_warning, command_line, fmt, fmt_flops, machine_info,
+                               matmul_peak, render_report, resolve_device, save_report, sync,
+                               time_call)
 from hoflow.models.flow_config import get_flow_config
 from hoflow.models.mar import FlowModel
 from hoflow.sampling import sample_tokens
@@ -357,7 +358,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="preset of the reference comparison (default paper)")
     p.add_argument("--lever-preset", default=None,
                    help="preset of the lever table (default paper if measured)")
-    p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: all cores; 1 with --quick)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch.set_num_threads (default: all cores; 1 with --quick)")
     p.add_argument("--results-dir", default=None, help="where NAME.md goes (benchmarks/results)")
     p.add_argument("--name", default=None, help="result file name (sampling / sampling_quick)")
     return p.parse_args(argv)
@@ -397,6 +399,8 @@ def main(argv=None) -> int:
     sections, notes = [("Matmul peak", peaks)], []
     if overrides_note:
         notes.append(overrides_note)
+    if busy_warning():
+        notes.append(busy_warning())
     sections += sweeps(b, presets, Ts, batches)
     print("\n\n".join(f"## {h}\n{t}" for h, t in sections), flush=True)
     extra = []

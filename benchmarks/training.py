@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.common import (Table, command_line, fmt, machine_info, render_report,
-                               resolve_device, save_report, sync)
+from benchmarks.common import (Table, busy_warning, command_line, fmt, machine_info,
+                               render_report, resolve_device, save_report, sync)
 
 # =============================================================================================
 # A temporary synthetic store
@@ -255,6 +255,8 @@ def main(argv=None) -> int:
              "the VAE's once-per-object grouping is cached per object id (2 objects here), so "
              "after warm-up it is never recomputed; per-frame grouping recomputes FPS + ball "
              "query for every frame"]
+    if busy_warning():
+        notes.append(busy_warning())
     if args.quick:
         notes.insert(0, "QUICK SMOKE RUN: tiny presets, 16 frames; numbers mean nothing")
     argv_list = sys.argv[1:] if argv is None else list(argv)
