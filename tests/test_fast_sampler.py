@@ -46,8 +46,18 @@ def test_fused_head_is_the_same_function():
     tau = torch.full((7,), 0.3)
     ref = m.head.velocity(x, tau, cond)
     assert ref.abs().mean() > 0.1                          # non-trivial field
-    got = FusedHeadVelocity(m.head)(x, tau, cond)
+    fused = FusedHeadVelocity(m.head)
+    got = fused(x, tau, cond)
     torch.testing.assert_close(got, ref, rtol=1e-5, atol=1e-5)
+    # the cond / time caches do not serve stale values: same objects again, then an in-place
+    # change of cond, then another tau
+    torch.testing.assert_close(fused(x, tau, cond), ref, rtol=1e-5, atol=1e-5)
+    cond.mul_(2.0)
+    torch.testing.assert_close(fused(x, tau, cond), m.head.velocity(x, tau, cond),
+                               rtol=1e-5, atol=1e-5)
+    tau5 = torch.full((7,), 0.5)
+    torch.testing.assert_close(fused(x, tau5, cond), m.head.velocity(x, tau5, cond),
+                               rtol=1e-5, atol=1e-5)
     # non-uniform tau needs uniform_tau=False, and then matches too
     tau2 = torch.linspace(0, 1, 7)
     torch.testing.assert_close(FusedHeadVelocity(m.head, uniform_tau=False)(x, tau2, cond),

@@ -8,7 +8,8 @@ type, same arguments), each switchable on its own so the benchmarks can measure 
   ``y = t_emb + cond_proj(h)``, not on the residual stream, so all of them (and the final
   layer's) come from ONE matmul with the stacked weights (1 kernel instead of depth + 1; the
   same FLOPs). The time embedding is computed for one row and broadcast, because the
-  fixed-step solvers pass the same τ to every row.
+  fixed-step solvers pass the same τ to every row; ``cond_proj(h)`` is computed once per
+  iteration (not per ODE evaluation) and the time MLP once per τ of the grid (CPU).
 * ``prepack`` (CPU default): the fused head's weights are reordered once into oneDNN's
   blocked layout, so a linear over a few rows does not re-block the weight on every call.
 * ``compile=True``: ``torch.compile`` of the (fused) velocity function after construction;
@@ -57,8 +58,14 @@ class FusedHeadVelocity(nn.Module):
     """
 
     def __init__(self, head: FlowHead, weight_dtype: torch.dtype | None = None,
-                 uniform_tau: bool = True, prepack: bool = False):
+                 uniform_tau: bool = True, prepack: bool = False, cache: bool = True):
         super().__init__()
+        # cache: reuse cond_proj / time-MLP results (eager only: not under torch.compile)
+        self.cache = cache
+        self._cond_key: Tensor | None = None
+        self._cond_val: Tensor | None = None
+        self._cond_version = -1
+        self._time_cache: dict = {}
         self.head, self.uniform_tau = head, uniform_tau
         self.width = head.in_proj.out_features
         adas = [blk.ada[1] for blk in head.blocks] + [head.final_ada[1]]
@@ -92,6 +99,31 @@ class FusedHeadVelocity(nn.Module):
             except Exception:   # noqa: BLE001 - no oneDNN build / op: plain linears
                 self._packed = {}
 
+    def _cond_features(self, cond: Tensor, cdt: torch.dtype) -> Tensor:
+        """cond_proj(cond); cached while the SAME tensor object comes back (the sampler passes
+        one context tensor to every ODE evaluation of an iteration)."""
+        if self.cache and self._cond_key is cond and self._cond_version == cond._version:
+            return self._cond_val
+        val = self._linear(cond.to(cdt), "cond")
+        if self.cache:     # the version counter catches in-place changes of the same tensor
+            self._cond_key, self._cond_val, self._cond_version = cond, val, cond._version
+        return val
+
+    def _time_features(self, tau: Tensor, cdt: torch.dtype) -> Tensor:
+        """time_mlp(embedding(τ)): one row for a uniform τ, cached per τ value on CPU (the
+        fixed-step grid repeats every iteration; a host read is free there, not on GPUs)."""
+        t = tau[:1] if self.uniform_tau else tau       # fixed-step solvers: one τ for all rows
+        key = None
+        if self.cache and self.uniform_tau and tau.device.type == "cpu":
+            key = (float(t[0]), cdt)
+            if key in self._time_cache:
+                return self._time_cache[key]
+        temb = timestep_embedding(t, self.head.time_embed).to(cdt)
+        val = self._linear(F.silu(self._linear(temb, "t0")), "t2")
+        if key is not None:
+            self._time_cache[key] = val
+        return val
+
     @property
     def prepacked(self) -> bool:
         return bool(self._packed)
@@ -107,10 +139,8 @@ class FusedHeadVelocity(nn.Module):
     def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
         """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
         cdt = self.dtype or x.dtype
-        xin, cin = x.to(cdt), cond.to(cdt)
-        t = tau[:1] if self.uniform_tau else tau       # fixed-step solvers: one τ for all rows
-        temb = timestep_embedding(t, self.head.time_embed).to(cdt)
-        y = self._linear(F.silu(self._linear(temb, "t0")), "t2") + self._linear(cin, "cond")
+        xin = x.to(cdt)
+        y = self._time_features(tau, cdt) + self._cond_features(cond, cdt)
         mods = self._linear(F.silu(y), "mod")                          # (N, depth*3W + 2W)
         W = self.width
         # the residual stream and the norms stay fp32; only the matmuls run in ``cdt``
@@ -211,7 +241,8 @@ class FastSampler:
         if fused:
             if prepack is None:
                 prepack = self.device.type == "cpu" and not compile
-            vel = fused_head or FusedHeadVelocity(model.head, self.dtype, prepack=prepack)
+            vel = fused_head or FusedHeadVelocity(model.head, self.dtype, prepack=prepack,
+                                                  cache=not compile)
             self.fused_head = vel
         else:
             vel, self.fused_head = model.head.velocity, None
