@@ -33,7 +33,6 @@ from hoflow.models.conditioning import get_text_encoder
 from hoflow.models.flow_config import FlowConfig
 from hoflow.models.mar import FlowModel
 from hoflow.sampling.decode import decode_tokens
-from hoflow.sampling.sampler import sample_tokens
 from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.distributed import resolve_device
 from hoflow.training.vae import build_vae
@@ -70,6 +69,14 @@ class Pipeline:
         self.hand_kind = (config.get("vae") or {}).get("hand", "builtin")
         self.source = source
         self.last_stats = GenerationStats()
+        self._samplers: dict[str, object] = {}
+
+    def sampler(self, precision: str = "fp32"):
+        """The fused fast sampling path (:class:`hoflow.sampling.fast.FastSampler`), cached."""
+        if precision not in self._samplers:
+            from hoflow.sampling.fast import FastSampler
+            self._samplers[precision] = FastSampler(self.flow, precision=precision)
+        return self._samplers[precision]
 
     # ------------------------------------------------------------------------ loading
     @classmethod
@@ -157,12 +164,11 @@ class Pipeline:
             noise.append(torch.randn(L, c.token_dim, generator=g))
             orders.append(torch.argsort(torch.rand(L, generator=g)))
         dev = self.device
-        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=bf16):
-            out = sample_tokens(self.flow, e_text[idx].to(dev), e_bps[idx].to(dev),
-                                iterations=iterations or c.iterations,
-                                cfg=c.cfg if cfg is None else cfg, solver=solver or c.solver,
-                                steps=steps or c.ode_steps, noise=torch.stack(noise),
-                                orders=torch.stack(orders), num_tokens=L, progress=progress)
+        out = self.sampler("bf16" if bf16 else "fp32").sample(
+            e_text[idx].to(dev), e_bps[idx].to(dev),
+            iterations=iterations or c.iterations, cfg=c.cfg if cfg is None else cfg,
+            solver=solver or c.solver, steps=steps or c.ode_steps, noise=torch.stack(noise),
+            orders=torch.stack(orders), num_tokens=L, progress=progress)
         tokens = out.tokens.float() * self.std + self.mean
         if self.vae is None:
             from hoflow.training.pose_tokens import decode_pose_tokens
