@@ -25,6 +25,10 @@ MODULES = [
     "hoflow.training.flow", "hoflow.training.pose_tokens", "hoflow.training.hand_items",
     "hoflow.pipeline", "hoflow.data.preprocess",
     "hoflow.viz.html", "hoflow.viz.video", "hoflow.viz.export", "hoflow.utils.io",
+    "hoflow.data.synth.objects", "hoflow.data.synth.grasp", "hoflow.data.synth.trajectory",
+    "hoflow.data.synth.prompts", "hoflow.data.synth.generate", "hoflow.training.bundle",
+    "hoflow.training.evaluate_vae", "hoflow.metrics.volume", "hoflow.metrics.protocols",
+    "hoflow.metrics.evaluate",
 ]
 
 

@@ -41,6 +41,7 @@ def bundle(flow_checkpoint: str | Path, out: str | Path, half: bool = True,
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m hoflow.training.bundle FLOW_CKPT OUT``."""
     p = argparse.ArgumentParser(prog="python -m hoflow.training.bundle",
                                 description=__doc__.splitlines()[0])
     p.add_argument("flow_checkpoint")

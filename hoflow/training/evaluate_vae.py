@@ -11,6 +11,7 @@ import json
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the VAE-mode options to ``hoflow evaluate``'s parser."""
     g = parser.add_argument_group("VAE mode (hoflow evaluate vae ...)")
     g.add_argument("--checkpoint", help="a VAE checkpoint (runs/vae/last.pt)")
     g.add_argument("--data", help="a data store (hoflow data prepare)")
@@ -21,6 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Evaluate a VAE checkpoint on a store split; print a table, optionally write JSON."""
     from hoflow.errors import InputError
     from hoflow.training.distributed import resolve_device
     from hoflow.training.vae import evaluate_vae, load_vae
