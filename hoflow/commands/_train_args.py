@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
-
-from hoflow.errors import InputError
+from hoflow.utils.options import parse_key_values
 
 
 def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> None:
@@ -43,13 +41,5 @@ def train_config(args: argparse.Namespace):
 
 
 def parse_overrides(items: list[str]) -> dict:
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise InputError("--set", None, "KEY=VALUE", got=repr(it))
-        k, v = it.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
+    """``--set KEY=VALUE`` items -> config overrides (JSON values)."""
+    return parse_key_values(items, "--set")

@@ -38,6 +38,7 @@ from typing import Iterator
 
 import numpy as np
 
+from hoflow.utils.options import parse_key_values
 from hoflow.errors import InputError
 
 EXAMPLES = """examples:
@@ -246,16 +247,7 @@ def _parallel(fn, todo: list, workers: int) -> Iterator:
 
 
 def _loader_opts(opts: list[str]) -> dict:
-    out = {}
-    for o in opts:
-        if "=" not in o:
-            raise InputError("--opt", None, "KEY=VALUE", got=repr(o))
-        k, v = o.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
+    return parse_key_values(opts, "--opt")
 
 
 def _default_frames(dataset: str) -> int:

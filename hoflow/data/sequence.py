@@ -97,18 +97,14 @@ def sample_surface_points(vertices: np.ndarray, faces: np.ndarray, n: int = NUM_
 
     Args: vertices (V,3) metres, faces (F,3) int. A mesh with zero area falls back to vertices.
     """
+    from hoflow.geometry.mesh import face_areas, sample_surface
+
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    rng = np.random.default_rng(seed)
-    tri = v[f] if len(f) else np.zeros((0, 3, 3))
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    if len(f) == 0 or area.sum() <= 0:
+    if len(f) == 0 or face_areas(v, f).sum() <= 0:
+        rng = np.random.default_rng(seed)
         return v[rng.integers(0, len(v), n)].astype(np.float32)
-    idx = rng.choice(len(f), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)  # uniform barycentric sampling of a triangle
-    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    return np.einsum("nk,nkd->nd", w, tri[idx]).astype(np.float32)
+    return sample_surface(v, f, n, seed=seed).astype(np.float32)
 
 
 def check_rigid(poses: np.ndarray, source: str = "sequence", name: str = "object_pose",
