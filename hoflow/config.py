@@ -126,6 +126,13 @@ class VAELossConfig:
     w_obj_rot: float = 1.0     # L1 on the object 6D rotation
     w_obj_trans: float = 1.0   # L1 on the object translation relative to frame 0 (m)
     beta_kl: float = 1e-4      # weight of KL_h + KL_o
+    # Added squared-error term on both translations (hand-to-object and object), in dm^2
+    # (our choice; the paper has L1 only). Measured: under L1 alone the decoded translations
+    # sit at the per-sequence median for hundreds of steps (the L1 gradient has the same size
+    # for every frame, so nothing pulls a decoder towards the frames far from the median);
+    # with this term the object-translation L1 fell 0.047 -> 0.009 m in 160 steps.
+    # 0 recovers the paper's objective exactly.
+    w_trans_l2: float = 1.0
     # L_mesh on every k-th frame only (1 = all frames, the paper). The hand model's forward
     # pass dominates a small model's step on a CPU; neighbouring frames are nearly identical
     # and L_pose / L_trans still cover every frame.
@@ -145,10 +152,19 @@ class VAEConfig:
     res_depth: int = 3                  # dilated residual blocks per down/up stage
     dilation_growth: int = 3            # dilations 1, 3, 9, ... inside a stage
     latent_dim: int = 32                # per branch, per latent step (N/4 steps)
-    # 'translation': the whole scene is shifted so the object starts at the origin (rotation
-    # kept, so gravity and the global-rotation augmentation stay meaningful); 'full': the
-    # whole scene is expressed in the object's frame-0 frame (frame-0 object pose = identity).
-    object_relative: str = "translation"
+    # 'full' (default): the whole scene is expressed in the object's frame-0 frame (frame-0
+    # object pose = identity; the paper's "object motion relative to the first frame").
+    # 'translation': only the frame-0 object translation is removed (world axes kept).
+    # Measured on the synthetic data (small preset, same 55 steps): object-rotation L1 0.09
+    # with 'full' against 0.44 with 'translation', where the absolute yaw must be carried
+    # through the latent. Gravity survives 'full' for data whose objects start upright
+    # (synthetic, GRAB): the yaw is the only frame-0 rotation there.
+    object_relative: str = "full"
+    # 'kaiming': He-normal weights and zero-initialised residual projections (each ResBlock
+    # starts as the identity, as in Fixup / DiT's zero-init); measured, PyTorch's default init
+    # shrinks the signal through the temporal stacks so far that at init mu_o varied by 3e-5
+    # over time, drowned by the unit reparameterisation noise. 'default': PyTorch's init.
+    init: str = "kaiming"
     loss: VAELossConfig = field(default_factory=VAELossConfig)
 
     @property
@@ -170,6 +186,8 @@ class VAEConfig:
                              got=p.sa_npoints)
         if self.frames % 4:
             raise InputError(source, "frames", "a multiple of 4", got=self.frames)
+        if self.init not in ("kaiming", "default"):
+            raise InputError(source, "init", "'kaiming' or 'default'", got=repr(self.init))
         if self.object_relative not in ("translation", "full"):
             raise InputError(source, "object_relative", "'translation' or 'full'",
                              got=repr(self.object_relative))

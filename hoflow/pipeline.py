@@ -9,8 +9,9 @@ Steps: load + validate the mesh (metres; centred on its bounding box, as trainin
 are), sample 1024 canonical points, BPS-encode them, embed the prompt with the checkpoint's
 frozen text encoder, run the iterative unmasking sampler (CFG, flow head on finalised tokens
 only), un-standardise the tokens, decode them with the frozen Inter-VAE decoders, and return
-:class:`hoflow.data.sequence.Sequence` objects in the VAE's scene frame (the object's frame-0
-translation at the origin, the training data's up axis, z for the bundled model).
+:class:`hoflow.data.sequence.Sequence` objects in the VAE's scene frame (default
+``object_relative='full'``: frame-0 object pose = identity, i.e. the mesh as given; older
+'translation' checkpoints: frame-0 object translation at the origin, the data's world axes).
 """
 
 from __future__ import annotations

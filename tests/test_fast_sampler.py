@@ -111,3 +111,37 @@ def test_bad_precision_is_input_error():
     from hoflow.errors import InputError
     with pytest.raises(InputError, match="precision"):
         FastSampler(_model(), precision="int8")
+
+
+@pytest.mark.parametrize("prepack", [False, True])
+def test_bf16_head_keeps_token_sized_layers_in_fp32(prepack):
+    """Under bf16 the head's input / output projections run in fp32: the velocity is not
+    rounded to bf16's 8-bit mantissa (it would be if the output layer ran in bf16), while the
+    modulation and MLP weights are bf16. Checked inside the sampler's autocast region."""
+    m = _model()
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(6, m.cfg.token_dim, generator=g)
+    cond = torch.randn(6, m.cfg.hidden, generator=g)
+    tau = torch.full((6,), 0.3)
+    head = FusedHeadVelocity(m.head, torch.bfloat16, prepack=prepack)
+    assert head.w_out.dtype == head.w_in.dtype == torch.float32
+    assert head.mod_w.dtype == head.w_m0a.dtype == torch.bfloat16
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        v = head(x, tau, cond)
+    assert v.dtype == torch.float32
+    assert (v != v.bfloat16().float()).float().mean() > 0.5
+    ref = FusedHeadVelocity(m.head, None, prepack=False)(x, tau, cond)
+    assert _rel_rms(v, ref) < 0.02
+
+
+def test_backbone_precision_override():
+    """backbone_precision='fp32' runs the MAR backbone outside the bf16 autocast; the result
+    stays within bf16 tolerance of the fp32 sampler and differs from the all-bf16 one."""
+    m = _model()
+    e_t, e_b, noise, orders = _inputs(m, B=2, seed=6)
+    kw = dict(iterations=4, cfg=1.5, solver="heun", steps=2, noise=noise, orders=orders)
+    ref = FastSampler(m, precision="fp32").sample(e_t, e_b, **kw).tokens
+    mixed = FastSampler(m, precision="bf16", backbone_precision="fp32").sample(e_t, e_b, **kw)
+    allbf = FastSampler(m, precision="bf16").sample(e_t, e_b, **kw).tokens
+    assert _rel_rms(mixed.tokens, ref) < 0.05
+    assert not torch.equal(mixed.tokens, allbf)

@@ -163,17 +163,23 @@ def test_compute_features_shapes_and_relative_frames(hand):
     np.testing.assert_allclose(f.hand[..., 96:99].numpy(), f.transl_rel.numpy(), atol=1e-12)
 
 
-def test_joint_frame_channels_invariant_to_global_rigid_motion(hand):
-    """Moving hand and object by one rigid G leaves every hand-local quantity unchanged."""
-    rng = np.random.default_rng(6)
-    s = _sequence(rng)
+def _moved_by_random_rigid(hand, s, rng):
+    """The sequence ``s`` moved as a whole by one random rigid G per sequence:
+    (global_orient, transl, object_pose) after the move."""
     G = torch.tensor(_rigid_np(rng, (B,), scale=1.0))
     flat = lambda x: x.reshape(B * N, -1)  # noqa: E731
     out = hand(flat(s["global_orient"]), flat(s["hand_pose"]), flat(s["transl"]),
                flat(s["betas"][:, None].expand(B, N, 10)))
     rest_wrist = (out.joints[:, 0] - flat(s["transl"])).reshape(B, N, 3)[:, 0]
     go2, tr2 = F.transform_hand_params(G, s["global_orient"], s["transl"], rest_wrist)
-    pose2 = G[:, None] @ s["object_pose"]
+    return go2, tr2, G[:, None] @ s["object_pose"]
+
+
+def test_joint_frame_channels_invariant_to_global_rigid_motion(hand):
+    """Moving hand and object by one rigid G leaves every hand-local quantity unchanged."""
+    rng = np.random.default_rng(6)
+    s = _sequence(rng)
+    go2, tr2, pose2 = _moved_by_random_rigid(hand, s, rng)
     f1 = F.compute_features(hand, s["object_pose"], s["canonical"], s["global_orient"],
                             s["hand_pose"], s["transl"], s["betas"])
     f2 = F.compute_features(hand, pose2, s["canonical"], go2, s["hand_pose"], tr2, s["betas"])
@@ -183,6 +189,24 @@ def test_joint_frame_channels_invariant_to_global_rigid_motion(hand):
     np.testing.assert_allclose(f2.hand[..., 102:].numpy(), f1.hand[..., 102:].numpy(), atol=1e-9)
     # the world-frame block does change (the test would be vacuous otherwise)
     assert (x2[..., 3:6] - x1[..., 3:6]).abs().max() > 1e-2
+
+
+def test_full_scene_mode_is_invariant_to_global_rigid_motion(hand):
+    """mode='full' expresses the scene in the frame-0 object frame, so a global rigid motion of
+    the whole sequence changes NO input or target (why training skips rotation augmentation
+    there); 'translation' keeps the world axes, so its world-frame block does change."""
+    rng = np.random.default_rng(8)
+    s = _sequence(rng)
+    go2, tr2, pose2 = _moved_by_random_rigid(hand, s, rng)
+    for mode, invariant in (("full", True), ("translation", False)):
+        f1 = F.compute_features(hand, s["object_pose"], s["canonical"], s["global_orient"],
+                                s["hand_pose"], s["transl"], s["betas"], mode=mode)
+        f2 = F.compute_features(hand, pose2, s["canonical"], go2, s["hand_pose"], tr2,
+                                s["betas"], mode=mode)
+        pairs = [(f1.object, f2.object), (f1.hand, f2.hand), (f1.hand_target, f2.hand_target),
+                 (f1.point_maps, f2.point_maps), (f1.point_offsets, f2.point_offsets)]
+        worst = max(float((a - b).abs().max()) for a, b in pairs)
+        assert (worst < 1e-8) if invariant else (worst > 1e-2), (mode, worst)
 
 
 @pytest.mark.parametrize("mode", ["translation", "full"])

@@ -3,6 +3,7 @@ stop-gradient on z_o, FLOPs vs FlopCounterMode, loss decrease and overfitting tw
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -128,6 +129,39 @@ def test_masked_l1_ignores_padded_frames():
     torch.testing.assert_close(loss, (pred - target).abs()[valid].mean())
 
 
+def test_translation_l2_term_is_the_squared_error_in_decimetres(hand):
+    """trans_l2 = mean over valid frames of ((10 dt_hand)^2) + the same for the object
+    translation, written out here from the definition; w_trans_l2=0 gives the paper's sum."""
+    m = _model(hand).eval()
+    batch = smooth_batch(2, 16, 128, seed=3)
+    batch["valid_mask"] = torch.arange(16)[None] < torch.tensor([[16], [9]])
+    out = m(batch)
+    valid = batch["valid_mask"]
+    dh = 10.0 * (out.hand[..., 96:99] - out.features.hand_target[..., 96:99])
+    do = 10.0 * (out.object[..., 6:9] - out.features.object[..., 6:9])
+    want = dh.square()[valid].mean() + do.square()[valid].mean()
+    losses = vae_losses(out, hand, m.cfg.loss)
+    torch.testing.assert_close(losses.trans_l2, want)
+    paper = vae_losses(out, hand, dataclasses.replace(m.cfg.loss, w_trans_l2=0.0))
+    torch.testing.assert_close(losses.total - paper.total, m.cfg.loss.w_trans_l2 * want)
+
+
+def test_kaiming_init_keeps_resblocks_identity_and_heads_default(hand):
+    """init='kaiming': every residual block starts as the identity (zero projection), hidden
+    layers have He variance 2 / fan_in, the output heads keep PyTorch's default bound."""
+    m = _model(hand, init="kaiming")
+    blk = m.hand_decoder.stages[0]["res"][0]
+    x = torch.randn(2, blk.conv.in_channels, 8)
+    assert torch.equal(blk(x), x)
+    big = InterVAE(get_vae_config("small"), hand)
+    w = big.hand_decoder.stages[0]["conv"].weight
+    fan_in = w.shape[1] * w.shape[2]
+    assert abs(w.var().item() * fan_in / 2.0 - 1.0) < 0.05
+    head = big.hand_decoder.conv_out.weight
+    bound = 1.0 / math.sqrt(head.shape[1] * head.shape[2])    # kaiming_uniform(a=sqrt 5)
+    assert head.abs().max() <= bound and head.abs().max() > 0.9 * bound
+
+
 def test_hand_loss_does_not_reach_object_branch(hand):
     m = _model(hand).train()
     out = m(smooth_batch(2, 16, 128), generator=torch.Generator().manual_seed(0))
@@ -195,8 +229,10 @@ def _reconstruction_errors_mm(m: InterVAE, batch: dict) -> tuple[float, float]:
 
 def test_overfits_two_sequences(hand):
     """200 Adam steps (lr 3e-3, cosine) on 2 sequences of 16 frames: measured on this CPU the
-    hand-vertex error falls from ~126 mm to ~8 mm and the object error from ~100 to ~5 mm;
-    the thresholds leave headroom for other BLAS / seeds (not a quality claim)."""
+    hand-vertex error falls from ~126 mm to ~4.5 mm and the object error from ~100 to ~3 mm
+    (PyTorch's default init and the paper's pure-L1 objective: 10.5 / 7.0 mm; default init
+    with the L2 translation term: 5.1 / 3.4); the thresholds leave headroom for other BLAS /
+    seeds (not a quality claim)."""
     m = _model(hand, seed=0).train()
     batch = smooth_batch(2, 16, 128, seed=5)
     e_v0, e_o0 = _reconstruction_errors_mm(m, batch)
@@ -211,7 +247,7 @@ def test_overfits_two_sequences(hand):
         sched.step()
     e_v, e_o = _reconstruction_errors_mm(m, batch)
     assert e_v0 > 60 and e_o0 > 40, (e_v0, e_o0)
-    assert e_v < 15.0 and e_o < 12.0, (e_v, e_o)
+    assert e_v < 10.0 and e_o < 8.0, (e_v, e_o)
 
 
 def test_bf16_autocast_forward_and_loss(hand):

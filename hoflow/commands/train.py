@@ -24,7 +24,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     v.add_argument("--mano-dir", default=None)
     v.add_argument("--augment", choices=("so3", "z", "none"), default="so3",
                    help="random global rotation of each sequence: uniform SO(3) (the paper), "
-                   "about the up axis only, or none (default so3)")
+                   "about the up axis only, or none (default so3; a no-op, hence skipped, with the "
+                   "default object_relative='full' scene frame)")
     f = sub.add_parser("flow", help="train the masked autoregressive flow model",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(f, lr=1e-4, min_lr=1e-5)

@@ -6,11 +6,12 @@ Frames of reference (the paper's prescriptions, and our choices where it is vagu
 ------------------------------------------------------------------------------------
 * **Object motion relative to the first frame.** The whole scene (object and hand) is moved
   by one rigid transform ``A`` per sequence (:func:`scene_transform`) so the object starts at
-  the origin. ``mode='translation'`` (default) only subtracts the frame-0 object translation:
-  rotations stay world-aligned, so gravity keeps its direction and the random global-rotation
-  augmentation of the paper still changes the input. ``mode='full'`` also removes the frame-0
-  object rotation (frame-0 object pose = identity). Either way every world-frame quantity
-  below lives in this *scene frame*.
+  the origin. ``mode='full'`` (``VAEConfig``'s default) removes the whole frame-0 object pose
+  (frame-0 object pose = identity): the scene is expressed in the object's own frame, so a
+  sequence's yaw is no longer something the latent has to carry (and the global-rotation
+  augmentation cancels out). ``mode='translation'`` (this function's default, and that of
+  checkpoints made before) only subtracts the frame-0 object translation: rotations stay
+  world-aligned. Either way every world-frame quantity below lives in this *scene frame*.
 * **Hand translation relative to the object translation**: ``transl_rel = transl - t_o`` per
   frame (MANO ``transl``, which is added after rotating about the rest wrist J0).
 * **Root-relative** = minus the posed wrist position (joint 0), translation only; the rotated

@@ -2,6 +2,7 @@
 
     L = w_pose L_pose + w_trans L_trans + w_mesh L_mesh + w_obj_rot L_obj-rot
         + w_obj_trans L_obj-trans + beta (KL_h + KL_o)
+        + w_trans_l2 (L2_trans + L2_obj-trans)        (ours; 0 = the paper's objective)
 
 Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e-4):
 
@@ -12,6 +13,9 @@ Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e
   frames (every ``mesh_frame_stride``-th one; all frames by default). Using the
   decoded object translation instead would let hand-mesh gradients reach the object branch,
   which the paper's stop-gradient on z_o is meant to prevent.
+* ``L2_trans`` / ``L2_obj-trans``: mean squared error of the same translations in
+  decimetres (x10, the unit the network sees them in), logged as ``trans_l2``. See
+  :class:`hoflow.config.VAELossConfig` for why (translations stall at their median under L1).
 * KL per latent element ``0.5 (mu^2 + sigma^2 - 1 - log sigma^2)``, averaged over latent
   elements whose 4-frame window holds at least one valid frame (mean, not sum, as in MLD /
   MoMask, whose beta = 1e-4 assumes this normalisation).
@@ -30,7 +34,9 @@ from hoflow.hands.base import HandModel
 from hoflow.models.features import hand_from_target
 from hoflow.models.vae import VAEOutput
 
-__all__ = ["VAELosses", "kl_to_standard_normal", "masked_l1", "vae_losses"]
+__all__ = ["VAELosses", "kl_to_standard_normal", "masked_l1", "masked_mse", "vae_losses"]
+
+DM = 10.0   # metres -> decimetres for the squared translation terms
 
 
 @dataclass
@@ -43,6 +49,7 @@ class VAELosses:
     mesh: Tensor
     obj_rot: Tensor
     obj_trans: Tensor
+    trans_l2: Tensor
     kl_o: Tensor
     kl_h: Tensor
 
@@ -57,6 +64,13 @@ def masked_l1(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
 
     pred, target (B,N,...); valid (B,N) bool. Returns a scalar (0 if no frame is valid)."""
     err = (pred - target).abs().flatten(2).mean(-1)                # (B,N)
+    w = valid.to(err.dtype)
+    return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
+def masked_mse(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
+    """Mean (pred - target)^2 over valid frames and all channels (shapes as masked_l1)."""
+    err = (pred - target).square().flatten(2).mean(-1)             # (B,N)
     w = valid.to(err.dtype)
     return (err * w).sum() / w.sum().clamp_min(1.0)
 
@@ -103,6 +117,11 @@ def _vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VA
     trans = masked_l1(out.hand[..., 96:], tgt_h[..., 96:], valid)
     obj_rot = masked_l1(out.object[..., :6], feats.object[..., :6], valid)
     obj_trans = masked_l1(out.object[..., 6:9], feats.object[..., 6:9], valid)
+    if cfg.w_trans_l2 > 0:
+        trans_l2 = (masked_mse(DM * out.hand[..., 96:], DM * tgt_h[..., 96:], valid)
+                    + masked_mse(DM * out.object[..., 6:9], DM * feats.object[..., 6:9], valid))
+    else:
+        trans_l2 = out.hand.new_zeros(())
 
     B, N = valid.shape
     mesh_frames = valid.clone()
@@ -131,5 +150,5 @@ def _vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VA
     kl_h = kl_to_standard_normal(out.mu_h, out.logvar_h, steps)
     total = (cfg.w_pose * pose + cfg.w_trans * trans + cfg.w_mesh * mesh
              + cfg.w_obj_rot * obj_rot + cfg.w_obj_trans * obj_trans
-             + cfg.beta_kl * (kl_o + kl_h))
-    return VAELosses(total, pose, trans, mesh, obj_rot, obj_trans, kl_o, kl_h)
+             + cfg.w_trans_l2 * trans_l2 + cfg.beta_kl * (kl_o + kl_h))
+    return VAELosses(total, pose, trans, mesh, obj_rot, obj_trans, trans_l2, kl_o, kl_h)

@@ -141,6 +141,22 @@ class TemporalDecoder(nn.Module):
         return self.conv_out(h).transpose(1, 2)
 
 
+def _kaiming_init(module: nn.Module, heads: tuple[nn.Module, ...]) -> None:
+    """He-normal weights (fan-in, ReLU gain), zero biases, zero residual projections, so the
+    signal keeps its scale through the stacks and every ResBlock starts as the identity
+    (the Fixup / DiT zero-init idea). See ``VAEConfig.init`` for the measurement behind it.
+    The output ``heads`` keep PyTorch's smaller default init: with He gain there the first
+    decoded poses are far off (L1 2.4 instead of 0.4) and the early steps are wasted."""
+    skip = {id(p) for h in heads for p in h.parameters()}
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv1d)) and id(m.weight) not in skip:
+            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            nn.init.zeros_(m.bias)
+    for m in module.modules():
+        if isinstance(m, ResBlock1D):
+            nn.init.zeros_(m.proj.weight)
+
+
 def _encoder_flops(in_dim: int, cfg: VAEConfig, frames: int) -> int:
     H, b, Z, d = cfg.hidden_dim, cfg.branch_dim, cfg.latent_dim, cfg.res_depth
     macs = frames * (in_dim * b + b * b) + frames * b * H * 3
@@ -197,6 +213,11 @@ class InterVAE(nn.Module):
         self.hand_encoder = TemporalEncoder(D + HAND_DIM, cfg)
         self.object_decoder = TemporalDecoder(cfg.latent_dim, OBJECT_DIM, cfg)
         self.hand_decoder = TemporalDecoder(2 * cfg.latent_dim, HAND_TARGET_DIM, cfg)
+        if cfg.init == "kaiming":
+            for enc in (self.object_encoder, self.hand_encoder):
+                _kaiming_init(enc, (enc.to_mu, enc.to_logvar))
+            for dec in (self.object_decoder, self.hand_decoder):
+                _kaiming_init(dec, (dec.conv_out,))
 
     # ----------------------------------------------------------------------------- inputs
     def hand_on(self, device: torch.device) -> HandModel:

@@ -5,8 +5,10 @@ trajectory from z_o^r; the hand decoder predicts the right hand from [z_h^r, z_o
 hand is decoded as a mirrored right hand from its own slots and reflected back across x = 0
 (paper Algorithm 1, "Mirror the decoded right-hand motion for left-hand cases"); its
 translation is re-anchored on the right slot's object trajectory so both hands hold the
-same object. Everything is in the VAE's scene frame (object frame-0 translation at the origin,
-world axes kept, z up for z-up training data).
+same object. Everything is in the VAE's scene frame (``object_relative='full'``: the object's
+frame-0 pose is the identity; 'translation': its frame-0 translation at the origin, world axes
+kept). Reflecting across x = 0 of that frame is right in both: a mirrored sequence's scene
+frame is the mirror image of the original's.
 """
 
 from __future__ import annotations

@@ -3,7 +3,13 @@ type, same arguments), each switchable on its own so the benchmarks can measure 
 
 * ``precision="bf16"``: backbone and head under ``torch.autocast`` to bfloat16 (AMX on recent
   Xeons, tensor cores on GPUs); the ODE state, the CFG mix and the tokens stay fp32. The
-  head's weights are pre-cast once to bf16 copies, so no per-call weight cast is paid.
+  head's weights are pre-cast once to bf16 copies, so no per-call weight cast is paid;
+  the token-sized input / output projections and the condition / time layers stay fp32
+  (:data:`FP32_LAYERS`, < 2 % of the weights). Measured on the paper preset (T = 18, Heun 4,
+  random weights): token error against a fine-step solution 0.00299 with an all-bf16 head,
+  0.00249 with these layers in fp32 (fp32 everywhere: 0.00198). ``backbone_precision``
+  sets the MAR backbone's dtype apart (fp32 backbone + bf16 head: 0.00277; the head's
+  rounding dominates).
 * ``fused=True``: the 16 per-block AdaLN modulations of the head depend only on
   ``y = t_emb + cond_proj(h)``, not on the residual stream, so all of them (and the final
   layer's) come from ONE matmul with the stacked weights (1 kernel instead of depth + 1; the
@@ -42,6 +48,11 @@ from hoflow.models.flow_head import FlowHead, modulate, timestep_embedding
 from hoflow.sampling.sampler import SampleOutput, sample_tokens
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+# Head layers kept in fp32 under bf16 / fp16: the token-sized input and output projections
+# (the velocity itself would otherwise carry bf16's 2^-8 relative rounding into every ODE
+# step), the once-per-iteration condition projection and the cached time MLP. Together
+# < 2 % of the head's weights; the depth x (modulation + MLP) matmuls stay low precision.
+FP32_LAYERS = ("in", "out", "cond", "t0", "t2")
 
 
 # =============================================================================================
@@ -71,8 +82,9 @@ class FusedHeadVelocity(nn.Module):
         adas = [blk.ada[1] for blk in head.blocks] + [head.final_ada[1]]
         w = torch.cat([a.weight.detach() for a in adas], 0)          # (depth*3W + 2W, W)
         b = torch.cat([a.bias.detach() for a in adas], 0)
-        self.register_buffer("mod_w", w if weight_dtype is None else w.to(weight_dtype))
-        self.register_buffer("mod_b", b if weight_dtype is None else b.to(weight_dtype))
+        low = weight_dtype is not None and "mod" not in FP32_LAYERS
+        self.register_buffer("mod_w", w.to(weight_dtype) if low else w)
+        self.register_buffer("mod_b", b.to(weight_dtype) if low else b)
         self.dtype = weight_dtype
         # weight copies of the remaining linears in the compute dtype (autocast would cast
         # them on every call otherwise)
@@ -83,7 +95,7 @@ class FusedHeadVelocity(nn.Module):
             names[f"m{i}a"], names[f"m{i}b"] = blk.mlp[0], blk.mlp[2]
         for k, m in names.items():
             wk, bk = m.weight.detach(), m.bias.detach()
-            if weight_dtype is not None:
+            if weight_dtype is not None and k not in FP32_LAYERS:
                 wk, bk = wk.to(weight_dtype), bk.to(weight_dtype)
             self.register_buffer(f"w_{k}", wk)
             self.register_buffer(f"b_{k}", bk)
@@ -129,6 +141,12 @@ class FusedHeadVelocity(nn.Module):
         return bool(self._packed)
 
     def _linear(self, x: Tensor, key: str) -> Tensor:
+        if key in FP32_LAYERS and self.dtype is not None:
+            with torch.autocast(x.device.type, enabled=False):   # autocast would cast to bf16
+                return self._linear_raw(x.float(), key)
+        return self._linear_raw(x.to(self.dtype or x.dtype), key)
+
+    def _linear_raw(self, x: Tensor, key: str) -> Tensor:
         bias = self.mod_b if key == "mod" else getattr(self, f"b_{key}")
         if self._packed:
             return torch.ops.mkldnn._linear_pointwise(x.contiguous(), self._packed[key], bias,
@@ -139,21 +157,20 @@ class FusedHeadVelocity(nn.Module):
     def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
         """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
         cdt = self.dtype or x.dtype
-        xin = x.to(cdt)
-        y = self._time_features(tau, cdt) + self._cond_features(cond, cdt)
-        mods = self._linear(F.silu(y), "mod")                          # (N, depth*3W + 2W)
+        # time and condition features in fp32 (FP32_LAYERS), cast once for the modulations
+        y = self._time_features(tau, torch.float32) + self._cond_features(cond, torch.float32)
+        mods = self._linear(F.silu(y).to(cdt), "mod")                  # (N, depth*3W + 2W)
         W = self.width
         # the residual stream and the norms stay fp32; only the matmuls run in ``cdt``
         # (a bf16 residual stream roughly doubles the token error at 16 blocks)
-        h = self._linear(xin, "in").float()
+        h = self._linear(x.float(), "in").float()
         for i, blk in enumerate(self.head.blocks):
             shift, scale, gate = mods[:, 3 * W * i: 3 * W * (i + 1)].chunk(3, dim=-1)
             u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale).to(cdt)
             h = h + gate * self._linear(F.silu(self._linear(u, f"m{i}a")), f"m{i}b")
         shift, scale = mods[:, 3 * W * len(self.head.blocks):].chunk(2, dim=-1)
         u = modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps), shift, scale)
-        out = self._linear(u.to(cdt), "out")
-        return out.to(x.dtype)
+        return self._linear(u.float(), "out").to(x.dtype)
 
 
 # =============================================================================================
@@ -182,13 +199,23 @@ class _HeadView:
 
 
 class _MarView(nn.Module):
-    """The MAR backbone, optionally run as two half-batch passes (CFG lever off)."""
+    """The MAR backbone, optionally run as two half-batch passes (CFG lever off) and
+    optionally under its own autocast dtype (``dtype``: False = the sampler's; None = fp32)."""
 
-    def __init__(self, mar: nn.Module, batched: bool):
+    def __init__(self, mar: nn.Module, batched: bool, dtype: torch.dtype | None | bool = False):
         super().__init__()
-        self.mar, self.batched = mar, batched
+        self.mar, self.batched, self.dtype = mar, batched, dtype
 
     def forward(self, tokens: Tensor, masked: Tensor, c: Tensor) -> Tensor:
+        if self.dtype is False:
+            return self._forward(tokens, masked, c)
+        if self.dtype is None:   # fp32 backbone: inputs may come from the autocast region
+            tokens, c = tokens.float(), c.float()
+        with torch.autocast(tokens.device.type, dtype=self.dtype or torch.float32,
+                            enabled=self.dtype is not None):
+            return self._forward(tokens, masked, c)
+
+    def _forward(self, tokens: Tensor, masked: Tensor, c: Tensor) -> Tensor:
         if self.batched or tokens.shape[0] % 2:
             return self.mar(tokens, masked, c)
         n = tokens.shape[0] // 2
@@ -226,15 +253,19 @@ class FastSampler:
         prepack: oneDNN-prepacked head weights (default: on CPU without compile).
         fused_head: reuse another sampler's :class:`FusedHeadVelocity` (same model and
             precision) instead of building a new weight copy.
+        backbone_precision: the MAR backbone's autocast dtype if it should differ from the
+            head's ('fp32' | 'bf16' | 'fp16'; default: ``precision``).
     """
 
     def __init__(self, model: nn.Module, *, precision: str = "bf16", fused: bool = True,
                  compile: bool = False, compile_mode: str | None = None,
                  cfg_batched: bool = True, host_sync: bool = False,
-                 fused_head: FusedHeadVelocity | None = None, prepack: bool | None = None):
-        if precision not in PRECISIONS:
-            raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
-                             got=repr(precision))
+                 fused_head: FusedHeadVelocity | None = None, prepack: bool | None = None,
+                 backbone_precision: str | None = None):
+        for name, value in (("--precision", precision),
+                            ("--backbone-precision", backbone_precision or precision)):
+            if value not in PRECISIONS:
+                raise InputError(name, None, f"one of {sorted(PRECISIONS)}", got=repr(value))
         self.model = model.eval()
         self.precision, self.dtype = precision, PRECISIONS[precision]
         self.device = next(model.parameters()).device
@@ -257,7 +288,10 @@ class FastSampler:
                 self.compile_error = f"{type(e).__name__}: {e}"
                 self._compiled = False
         self.head = _HeadView(vel, cfg_batched, host_sync)
-        self.view = _ModelView(model, self.head, _MarView(model.mar, cfg_batched))
+        bb = (False if backbone_precision in (None, precision)
+              else PRECISIONS[backbone_precision])
+        self.backbone_precision = backbone_precision or precision
+        self.view = _ModelView(model, self.head, _MarView(model.mar, cfg_batched, bb))
 
     def _autocast(self):
         return torch.autocast(self.device.type, dtype=self.dtype or torch.float32,

@@ -43,7 +43,8 @@ def vae_loss_fn(model: InterVAE, batch: dict):
     out = model(batch)
     losses = vae_losses(out, model.hand_model, model.cfg.loss)
     logs = {k: getattr(losses, k).detach() for k in
-            ("pose", "trans", "mesh", "obj_rot", "obj_trans", "kl_o", "kl_h")}
+            ("pose", "trans", "mesh", "obj_rot", "obj_trans", "trans_l2", "kl_o",
+                           "kl_h")}
     return losses.total, logs
 
 
@@ -65,7 +66,8 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     """Train (or resume / fine-tune) an Inter-VAE on the ``train`` split of a store.
 
     ``augment``: True / 'so3' (uniform random rotations, the paper), 'z' (about the up axis
-    only, easier for short runs on z-up data), False / 'none'."""
+    only, easier for short runs on z-up data), False / 'none'. Ignored (no augmentation) when
+    the config's ``object_relative`` is 'full', where such a rotation cancels exactly."""
     store = Store(data)
     cfg = get_vae_config(preset, frames=store.frames, **(overrides or {}))
     if resume and (Path(out) / "last.pt").exists():   # the run's own config wins on resume
@@ -73,6 +75,10 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     model = build_vae(cfg, hand, mano_dir)
     items = HandItems(store, "train")
     rest = {"right": model.hand_model.rest_joints[0].detach().cpu()}
+    if cfg.object_relative == "full":
+        # a global rotation of the whole sequence cancels exactly in the object's frame-0
+        # frame (tests/test_features.py): augmenting would only cost time
+        augment = False
     trainer = Trainer(model, vae_loss_fn, items, train or TrainConfig(), out, kind=KIND,
                       model_config={"vae": cfg.to_dict(), "hand": hand},
                       init=init, resume=resume, force=force, progress=progress,
