@@ -42,8 +42,8 @@ from hoflow.sampling.schedule import mask_counts
 
 FAST = dict(solver="heun", steps=4, precision="bf16")     # the configuration we recommend
 # fast-path variants judged against the reference (speed and error) in the same run
-OURS_VARIANTS = (("bf16", "heun", 4), ("bf16", "heun", 6), ("bf16", "heun", 8),
-                 ("fp32", "heun", 4), ("fp32", "heun", 8))
+OURS_VARIANTS = (("bf16", "heun", 4), ("bf16", "heun", 5), ("bf16", "heun", 6),
+                 ("bf16", "heun", 8), ("fp32", "heun", 4), ("fp32", "heun", 8))
 
 
 # =============================================================================================
@@ -350,6 +350,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="stop repeating a configuration after this much timed time")
     p.add_argument("--fine-steps", type=int, default=64, help="Heun steps of the fine solution")
     p.add_argument("--no-reference", action="store_true", help="skip the reference comparison")
+    p.add_argument("--sections", default="sweeps,reference,decoding,levers",
+                   help="comma-separated subset of sweeps,reference,decoding,levers (default all)")
     p.add_argument("--no-compile", action="store_true", help="skip the torch.compile lever")
     p.add_argument("--compile", action="store_true", help="measure compile in --quick too")
     p.add_argument("--compile-mode", default=None,
@@ -401,15 +403,22 @@ def main(argv=None) -> int:
         notes.append(overrides_note)
     if busy_warning():
         notes.append(busy_warning())
-    sections += sweeps(b, presets, Ts, batches)
+    want = set(args.sections.split(","))
+    unknown = want - {"sweeps", "reference", "decoding", "levers"}
+    if unknown:
+        raise SystemExit(f"--sections: unknown {sorted(unknown)}; expected sweeps, reference, "
+                         "decoding, levers")
+    if "sweeps" in want:
+        sections += sweeps(b, presets, Ts, batches)
     print("\n\n".join(f"## {h}\n{t}" for h, t in sections), flush=True)
     extra = []
-    if ref_preset in presets and not args.no_reference:
+    if ref_preset in presets and not args.no_reference and "reference" in want:
         extra.append(reference_comparison(b, ref_preset))
-    if dec[0] in presets or args.quick:
+    if (dec[0] in presets or args.quick) and "decoding" in want:
         extra.append(decoding(b, *dec))
     lever_preset = args.lever_preset or ("paper" if "paper" in presets else presets[0])
-    extra.append(levers(b, lever_preset, compile_head))
+    if "levers" in want:
+        extra.append(levers(b, lever_preset, compile_head))
     for sec, n in extra:
         sections.append(sec)
         notes += n

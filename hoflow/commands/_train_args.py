@@ -27,7 +27,8 @@ def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> N
     p.add_argument("--resume", action="store_true", help="continue OUT/last.pt exactly")
     p.add_argument("--force", action="store_true", help="overwrite an existing run in OUT")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a model config field (JSON value), e.g. --set hidden=512")
+                   help="override a model config field (JSON value; dots reach nested fields), "
+                   "e.g. --set loss.w_mesh=10 (vae), --set hidden=512 (flow)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -42,4 +43,4 @@ def train_config(args: argparse.Namespace):
 
 def parse_overrides(items: list[str]) -> dict:
     """``--set KEY=VALUE`` items -> config overrides (JSON values)."""
-    return parse_key_values(items, "--set")
+    return parse_key_values(items, "--set", nested=True)
