@@ -8,7 +8,7 @@ type, same arguments), each switchable on its own so the benchmarks can measure 
   (:data:`FP32_LAYERS`, < 2 % of the weights). Measured on the paper preset (T = 18, Heun 4,
   random weights): token error against a fine-step solution 0.00299 with an all-bf16 head,
   0.00249 with these layers in fp32 (fp32 everywhere: 0.00198). ``backbone_precision``
-  sets the MAR backbone's dtype apart (fp32 backbone + bf16 head: 0.00277; the head's
+  sets the MAR backbone's dtype apart (fp32 backbone + all-bf16 head: 0.00277; the head's
   rounding dominates).
 * ``fused=True``: the 16 per-block AdaLN modulations of the head depend only on
   ``y = t_emb + cond_proj(h)``, not on the residual stream, so all of them (and the final
