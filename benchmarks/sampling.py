@@ -408,11 +408,13 @@ def main(argv=None) -> int:
     if unknown:
         raise SystemExit(f"--sections: unknown {sorted(unknown)}; expected sweeps, reference, "
                          "decoding, levers")
+    if args.no_reference:
+        want.discard("reference")
     if "sweeps" in want:
         sections += sweeps(b, presets, Ts, batches)
     print("\n\n".join(f"## {h}\n{t}" for h, t in sections), flush=True)
     extra = []
-    if ref_preset in presets and not args.no_reference and "reference" in want:
+    if ref_preset in presets and "reference" in want:
         extra.append(reference_comparison(b, ref_preset))
     if (dec[0] in presets or args.quick) and "decoding" in want:
         extra.append(decoding(b, *dec))

@@ -34,16 +34,21 @@ def _inputs(m, B=3, seed=0):
             torch.argsort(torch.rand(B, c.num_tokens, generator=g), dim=1))
 
 
+def _head_inputs(m, n, seed, tau):
+    """x (n, token_dim), tau (n,) = ``tau``, cond (n, hidden) for one head evaluation."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, m.cfg.token_dim, generator=g)
+    cond = torch.randn(n, m.cfg.hidden, generator=g)
+    return x, torch.full((n,), tau), cond
+
+
 def _rel_rms(a, b):
     return float((a - b).pow(2).mean().sqrt() / b.pow(2).mean().sqrt())
 
 
 def test_fused_head_is_the_same_function():
     m = _model()
-    g = torch.Generator().manual_seed(2)
-    x = torch.randn(7, m.cfg.token_dim, generator=g)
-    cond = torch.randn(7, m.cfg.hidden, generator=g)
-    tau = torch.full((7,), 0.3)
+    x, tau, cond = _head_inputs(m, 7, seed=2, tau=0.3)
     ref = m.head.velocity(x, tau, cond)
     assert ref.abs().mean() > 0.1                          # non-trivial field
     fused = FusedHeadVelocity(m.head)
@@ -95,10 +100,7 @@ def test_fast_bf16_close_to_fp32():
 
 def test_prepacked_head_matches_plain_linears():
     m = _model()
-    g = torch.Generator().manual_seed(4)
-    x = torch.randn(5, m.cfg.token_dim, generator=g)
-    cond = torch.randn(5, m.cfg.hidden, generator=g)
-    tau = torch.full((5,), 0.7)
+    x, tau, cond = _head_inputs(m, 5, seed=4, tau=0.7)
     for dt in (None, torch.bfloat16):
         plain = FusedHeadVelocity(m.head, dt, prepack=False)(x, tau, cond)
         packed_head = FusedHeadVelocity(m.head, dt, prepack=True)
@@ -119,10 +121,7 @@ def test_bf16_head_keeps_token_sized_layers_in_fp32(prepack):
     rounded to bf16's 8-bit mantissa (it would be if the output layer ran in bf16), while the
     modulation and MLP weights are bf16. Checked inside the sampler's autocast region."""
     m = _model()
-    g = torch.Generator().manual_seed(5)
-    x = torch.randn(6, m.cfg.token_dim, generator=g)
-    cond = torch.randn(6, m.cfg.hidden, generator=g)
-    tau = torch.full((6,), 0.3)
+    x, tau, cond = _head_inputs(m, 6, seed=5, tau=0.3)
     head = FusedHeadVelocity(m.head, torch.bfloat16, prepack=prepack)
     assert head.w_out.dtype == head.w_in.dtype == torch.float32
     assert head.mod_w.dtype == head.w_m0a.dtype == torch.bfloat16

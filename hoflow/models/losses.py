@@ -59,20 +59,23 @@ class VAELosses:
         return dict(zip([f.name for f in fields(self)], vals.cpu().tolist()))
 
 
+def _valid_mean(err: Tensor, valid: Tensor) -> Tensor:
+    """(B,N,...) per-element errors -> their mean over valid frames (0 if none is valid)."""
+    err = err.flatten(2).mean(-1)                                  # (B,N)
+    w = valid.to(err.dtype)
+    return (err * w).sum() / w.sum().clamp_min(1.0)
+
+
 def masked_l1(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
     """Mean |pred - target| over valid frames and all channels.
 
     pred, target (B,N,...); valid (B,N) bool. Returns a scalar (0 if no frame is valid)."""
-    err = (pred - target).abs().flatten(2).mean(-1)                # (B,N)
-    w = valid.to(err.dtype)
-    return (err * w).sum() / w.sum().clamp_min(1.0)
+    return _valid_mean((pred - target).abs(), valid)
 
 
 def masked_mse(pred: Tensor, target: Tensor, valid: Tensor) -> Tensor:
     """Mean (pred - target)^2 over valid frames and all channels (shapes as masked_l1)."""
-    err = (pred - target).square().flatten(2).mean(-1)             # (B,N)
-    w = valid.to(err.dtype)
-    return (err * w).sum() / w.sum().clamp_min(1.0)
+    return _valid_mean((pred - target).square(), valid)
 
 
 def kl_to_standard_normal(mu: Tensor, logvar: Tensor, valid_steps: Tensor | None = None) -> Tensor:

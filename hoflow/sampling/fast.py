@@ -82,23 +82,18 @@ class FusedHeadVelocity(nn.Module):
         adas = [blk.ada[1] for blk in head.blocks] + [head.final_ada[1]]
         w = torch.cat([a.weight.detach() for a in adas], 0)          # (depth*3W + 2W, W)
         b = torch.cat([a.bias.detach() for a in adas], 0)
-        low = weight_dtype is not None and "mod" not in FP32_LAYERS
-        self.register_buffer("mod_w", w.to(weight_dtype) if low else w)
-        self.register_buffer("mod_b", b.to(weight_dtype) if low else b)
         self.dtype = weight_dtype
-        # weight copies of the remaining linears in the compute dtype (autocast would cast
+        self.register_buffer("mod_w", self._stored(w, "mod"))
+        self.register_buffer("mod_b", self._stored(b, "mod"))
+        # weight copies of the remaining linears in their compute dtype (autocast would cast
         # them on every call otherwise)
-        self._lin: dict[str, tuple[Tensor, Tensor]] = {}
         names = {"in": head.in_proj, "t0": head.time_mlp[0], "t2": head.time_mlp[2],
                  "cond": head.cond_proj, "out": head.out}
         for i, blk in enumerate(head.blocks):
             names[f"m{i}a"], names[f"m{i}b"] = blk.mlp[0], blk.mlp[2]
         for k, m in names.items():
-            wk, bk = m.weight.detach(), m.bias.detach()
-            if weight_dtype is not None and k not in FP32_LAYERS:
-                wk, bk = wk.to(weight_dtype), bk.to(weight_dtype)
-            self.register_buffer(f"w_{k}", wk)
-            self.register_buffer(f"b_{k}", bk)
+            self.register_buffer(f"w_{k}", self._stored(m.weight.detach(), k))
+            self.register_buffer(f"b_{k}", self._stored(m.bias.detach(), k))
         # oneDNN-prepacked weights (CPU): at a few rows per call a plain linear re-reads and
         # re-blocks the weight every call; a prepacked one is ~3x faster (not buffers: opaque
         # mkldnn tensors, rebuilt on this object only)
@@ -111,26 +106,30 @@ class FusedHeadVelocity(nn.Module):
             except Exception:   # noqa: BLE001 - no oneDNN build / op: plain linears
                 self._packed = {}
 
-    def _cond_features(self, cond: Tensor, cdt: torch.dtype) -> Tensor:
+    def _stored(self, t: Tensor, key: str) -> Tensor:
+        """A weight of layer ``key`` in the dtype it is kept in (FP32_LAYERS stay fp32)."""
+        return t if self.dtype is None or key in FP32_LAYERS else t.to(self.dtype)
+
+    def _cond_features(self, cond: Tensor) -> Tensor:
         """cond_proj(cond); cached while the SAME tensor object comes back (the sampler passes
         one context tensor to every ODE evaluation of an iteration)."""
         if self.cache and self._cond_key is cond and self._cond_version == cond._version:
             return self._cond_val
-        val = self._linear(cond.to(cdt), "cond")
+        val = self._linear(cond, "cond")
         if self.cache:     # the version counter catches in-place changes of the same tensor
             self._cond_key, self._cond_val, self._cond_version = cond, val, cond._version
         return val
 
-    def _time_features(self, tau: Tensor, cdt: torch.dtype) -> Tensor:
+    def _time_features(self, tau: Tensor) -> Tensor:
         """time_mlp(embedding(τ)): one row for a uniform τ, cached per τ value on CPU (the
         fixed-step grid repeats every iteration; a host read is free there, not on GPUs)."""
         t = tau[:1] if self.uniform_tau else tau       # fixed-step solvers: one τ for all rows
         key = None
         if self.cache and self.uniform_tau and tau.device.type == "cpu":
-            key = (float(t[0]), cdt)
+            key = float(t[0])
             if key in self._time_cache:
                 return self._time_cache[key]
-        temb = timestep_embedding(t, self.head.time_embed).to(cdt)
+        temb = timestep_embedding(t, self.head.time_embed)
         val = self._linear(F.silu(self._linear(temb, "t0")), "t2")
         if key is not None:
             self._time_cache[key] = val
@@ -141,13 +140,15 @@ class FusedHeadVelocity(nn.Module):
         return bool(self._packed)
 
     def _linear(self, x: Tensor, key: str) -> Tensor:
-        if key in FP32_LAYERS and self.dtype is not None:
-            with torch.autocast(x.device.type, enabled=False):   # autocast would cast to bf16
-                return self._linear_raw(x.float(), key)
-        return self._linear_raw(x.to(self.dtype or x.dtype), key)
-
-    def _linear_raw(self, x: Tensor, key: str) -> Tensor:
+        """Layer ``key`` on ``x`` cast to the layer's stored dtype."""
         bias = self.mod_b if key == "mod" else getattr(self, f"b_{key}")
+        x = x.to(bias.dtype)
+        if self.dtype is not None and bias.dtype == torch.float32:
+            with torch.autocast(x.device.type, enabled=False):   # autocast would cast to bf16
+                return self._linear_raw(x, key, bias)
+        return self._linear_raw(x, key, bias)
+
+    def _linear_raw(self, x: Tensor, key: str, bias: Tensor) -> Tensor:
         if self._packed:
             return torch.ops.mkldnn._linear_pointwise(x.contiguous(), self._packed[key], bias,
                                                      "none", [], "")
@@ -156,21 +157,20 @@ class FusedHeadVelocity(nn.Module):
 
     def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
         """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
-        cdt = self.dtype or x.dtype
-        # time and condition features in fp32 (FP32_LAYERS), cast once for the modulations
-        y = self._time_features(tau, torch.float32) + self._cond_features(cond, torch.float32)
-        mods = self._linear(F.silu(y).to(cdt), "mod")                  # (N, depth*3W + 2W)
+        # every _linear casts its input to the layer's stored dtype (FP32_LAYERS: fp32)
+        y = self._time_features(tau) + self._cond_features(cond)
+        mods = self._linear(F.silu(y), "mod")                          # (N, depth*3W + 2W)
         W = self.width
-        # the residual stream and the norms stay fp32; only the matmuls run in ``cdt``
+        # the residual stream and the norms stay fp32; only the matmuls run low precision
         # (a bf16 residual stream roughly doubles the token error at 16 blocks)
-        h = self._linear(x.float(), "in").float()
+        h = self._linear(x, "in").float()
         for i, blk in enumerate(self.head.blocks):
             shift, scale, gate = mods[:, 3 * W * i: 3 * W * (i + 1)].chunk(3, dim=-1)
-            u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale).to(cdt)
+            u = modulate(F.layer_norm(h, (W,), eps=blk.norm.eps), shift, scale)
             h = h + gate * self._linear(F.silu(self._linear(u, f"m{i}a")), f"m{i}b")
         shift, scale = mods[:, 3 * W * len(self.head.blocks):].chunk(2, dim=-1)
         u = modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps), shift, scale)
-        return self._linear(u.float(), "out").to(x.dtype)
+        return self._linear(u, "out").to(x.dtype)
 
 
 # =============================================================================================
@@ -200,19 +200,20 @@ class _HeadView:
 
 class _MarView(nn.Module):
     """The MAR backbone, optionally run as two half-batch passes (CFG lever off) and
-    optionally under its own autocast dtype (``dtype``: False = the sampler's; None = fp32)."""
+    optionally under its own precision (a PRECISIONS key; None = the sampler's autocast)."""
 
-    def __init__(self, mar: nn.Module, batched: bool, dtype: torch.dtype | None | bool = False):
+    def __init__(self, mar: nn.Module, batched: bool, precision: str | None = None):
         super().__init__()
-        self.mar, self.batched, self.dtype = mar, batched, dtype
+        self.mar, self.batched, self.precision = mar, batched, precision
 
     def forward(self, tokens: Tensor, masked: Tensor, c: Tensor) -> Tensor:
-        if self.dtype is False:
+        if self.precision is None:
             return self._forward(tokens, masked, c)
-        if self.dtype is None:   # fp32 backbone: inputs may come from the autocast region
+        dtype = PRECISIONS[self.precision]
+        if dtype is None:   # fp32 backbone: inputs may come from the autocast region
             tokens, c = tokens.float(), c.float()
-        with torch.autocast(tokens.device.type, dtype=self.dtype or torch.float32,
-                            enabled=self.dtype is not None):
+        with torch.autocast(tokens.device.type, dtype=dtype or torch.float32,
+                            enabled=dtype is not None):
             return self._forward(tokens, masked, c)
 
     def _forward(self, tokens: Tensor, masked: Tensor, c: Tensor) -> Tensor:
@@ -288,10 +289,9 @@ class FastSampler:
                 self.compile_error = f"{type(e).__name__}: {e}"
                 self._compiled = False
         self.head = _HeadView(vel, cfg_batched, host_sync)
-        bb = (False if backbone_precision in (None, precision)
-              else PRECISIONS[backbone_precision])
         self.backbone_precision = backbone_precision or precision
-        self.view = _ModelView(model, self.head, _MarView(model.mar, cfg_batched, bb))
+        own = None if self.backbone_precision == precision else self.backbone_precision
+        self.view = _ModelView(model, self.head, _MarView(model.mar, cfg_batched, own))
 
     def _autocast(self):
         return torch.autocast(self.device.type, dtype=self.dtype or torch.float32,
