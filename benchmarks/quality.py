@@ -38,16 +38,20 @@ from hoflow.errors import HoflowError, InputError
 
 PROTOCOLS = ("exact", "latenthoi")
 
-# budgets: full (about two hours on a quiet 2-core CPU, ESTIMATED from benchmarks.training on
-# a loaded machine: small VAE ~1.2 items/s, small flow ~5-7 items/s at batch 16, 160 frames;
-# check the step-time table of a real run) and quick (a smoke run of the whole chain)
+# budgets: full (about 1.5-2 h on a quiet 2-core CPU: the small VAE runs ~3.1 s/step at batch
+# 16 with two threads, the small flow ~0.25 s/step at batch 32; benchmarks/results/vae_small.md)
+# and quick (a smoke run of the whole chain). The optimiser settings are the bundled model's
+# recipe (MODEL_CARD.md): the CLI's defaults (lr 2e-4, EMA 0.9999) are tuned for long GPU runs
+# and barely move a 1,000-step CPU run.
 BUDGETS = {
-    "full": dict(num_objects=16, per_object=6, frames=160, held_out=0.25, vae_preset="small",
-                 flow_preset="small", vae_steps=400, flow_steps=300, batch=16,
-                 flow_batch=32, warmup=50, num_samples=4, max_pairs=16),
+    "full": dict(num_objects=48, per_object=8, frames=160, held_out=0.25, vae_preset="small",
+                 flow_preset="small", vae_steps=1000, flow_steps=1000, batch=16,
+                 flow_batch=32, vae_lr=(1e-3, 1e-4, 20, 0.998),
+                 flow_lr=(3e-4, 3e-5, 100, 0.999), num_samples=4, max_pairs=16),
     "quick": dict(num_objects=6, per_object=2, frames=40, held_out=0.34, vae_preset="tiny",
                   flow_preset="tiny", vae_steps=4, flow_steps=4, batch=4, flow_batch=4,
-                  warmup=1, num_samples=2, max_pairs=2),
+                  vae_lr=(1e-3, 1e-4, 1, 0.9), flow_lr=(3e-4, 3e-5, 1, 0.9), num_samples=2,
+                  max_pairs=2),
 }
 
 
@@ -84,9 +88,12 @@ class Runner:
         print(f"[{name}] {dt:.1f} s", flush=True)
 
 
-def _train_args(b: dict, steps: int, batch: int, out: Path, seed: int) -> list[str]:
-    return ["--max-steps", str(steps), "--batch-size", str(batch), "--warmup",
-            str(b["warmup"]), "--ckpt-every", str(steps), "--log-every", str(max(1, steps // 20)),
+def _train_args(steps: int, batch: int, lr: tuple, out: Path, seed: int) -> list[str]:
+    """CLI flags of one training step; ``lr`` = (peak lr, final lr, warm-up steps, EMA decay)."""
+    peak, final, warmup, ema = lr
+    return ["--max-steps", str(steps), "--batch-size", str(batch), "--lr", str(peak),
+            "--min-lr", str(final), "--warmup", str(warmup), "--ema", str(ema),
+            "--ckpt-every", str(steps), "--log-every", str(max(1, steps // 20)),
             "--seed", str(seed), "--out", str(out), "--no-progress", "--force"]
 
 
@@ -154,7 +161,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
     synth, store = w / "synth", w / "store"
     r.step("synth", ["data", "synth", "--out", str(synth), "--num-objects", str(b["num_objects"]),
                      "--per-object", str(b["per_object"]), "--seed", str(args.seed),
-                     "--frames", str(b["frames"]), "--workers", str(args.workers), "--quiet"],
+                     "--frames", str(b["frames"]), "--workers", str(args.workers), "--quiet",
+                     "--force"],
            done=synth / "manifest.json")
     r.step("prepare", ["data", "prepare", "--dataset", "synthetic", "--root", str(synth),
                        "--out", str(store), "--frames", str(b["frames"]),
@@ -162,7 +170,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
            done=store / "store.json")
     dev = ["--device", args.device]
     r.step("train_vae", ["train", "vae", "--data", str(store), "--preset", b["vae_preset"],
-                         *dev, *_train_args(b, b["vae_steps"], b["batch"], w / "vae", args.seed)],
+                         *dev, *_train_args(b["vae_steps"], b["batch"], b["vae_lr"], w / "vae",
+                                      args.seed)],
            done=w / "vae" / "last.pt")
     vae = w / "vae" / "last.pt"
     r.step("evaluate_vae", ["evaluate", "vae", "--checkpoint", str(vae), "--data", str(store),
@@ -198,8 +207,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             vae_arg = [] if variant == "pose" else ["--vae", str(vae)]
             r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
                                          "--variant", variant, "--preset", b["flow_preset"], *dev,
-                                         *_train_args(b, b["flow_steps"], b["flow_batch"], out,
-                                                      args.seed)], done=out / "last.pt")
+                                         *_train_args(b["flow_steps"], b["flow_batch"],
+                                                      b["flow_lr"], out, args.seed)], done=out / "last.pt")
             samples = w / f"samples_{tag}"
             pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
             r.step(f"sample_{tag}", ["sample", "--checkpoint", str(out / "last.pt"), "--data",
