@@ -1,7 +1,7 @@
 """The synthetic-data quality protocol, end to end at a fixed budget, as one command.
 
-    python -m benchmarks.quality --workdir runs/quality            # ~2 h on 2 cores (estimated)
-    python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, < 10 min
+    python -m benchmarks.quality --workdir runs/quality            # 67 min on 2 quiet cores
+    python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, about 1 min
     python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
 
 Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.log):
@@ -35,11 +35,13 @@ from pathlib import Path
 from benchmarks.common import Table, command_line, fmt, machine_info, render_report, \
     save_report
 from hoflow.errors import HoflowError, InputError
+from hoflow.utils.io import atomic_write_text
 
 PROTOCOLS = ("exact", "latenthoi")
 
-# budgets: full (about 1.5-2 h on a quiet 2-core CPU: the small VAE runs ~3.1 s/step at batch
-# 16 with two threads, the small flow ~0.25 s/step at batch 32; benchmarks/results/vae_small.md)
+# budgets: full (67 min measured on a quiet 2-core CPU, benchmarks/results/quality.md: the small
+# VAE runs ~2.6 s/step at batch 16 with two threads (43 min), each small flow ~0.25 s/step at
+# batch 32 (4-5 min), each evaluation 0.5-1.5 min)
 # and quick (a smoke run of the whole chain). The optimiser settings are the bundled model's
 # recipe (MODEL_CARD.md): the CLI's defaults (lr 2e-4, EMA 0.9999) are tuned for long GPU runs
 # and barely move a 1,000-step CPU run.
@@ -60,19 +62,28 @@ class StepFailed(HoflowError):
 
 
 class Runner:
-    """Runs ``hoflow`` CLI steps with logs, timing and --reuse."""
+    """Runs ``hoflow`` CLI steps with logs, timing and --reuse.
+
+    Each finished step's wall time is kept in WORKDIR/logs/times.json, so a ``--reuse`` run
+    reports a reused step with the time it took when it ran (not 0)."""
 
     def __init__(self, work: Path, reuse: bool, env: dict):
         self.work, self.reuse, self.env = work, reuse, env
         self.logs = work / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
-        self.times: list[tuple[str, float, str]] = []
+        self.record_path = self.logs / "times.json"
+        self.record: dict[str, float] = {}
+        if reuse and self.record_path.exists():
+            self.record = json.loads(self.record_path.read_text())
+        self.times: list[tuple[str, float | None, str]] = []
 
     def step(self, name: str, args: list[str], done: Path | None = None) -> None:
         """Run ``python -m hoflow ARGS`` unless ``--reuse`` and ``done`` exists."""
         if self.reuse and done is not None and done.exists():
             print(f"[{name}] reused {done}", flush=True)
-            self.times.append((name, 0.0, "reused"))
+            earlier = self.record.get(name)
+            self.times.append((name, earlier, "reused" + ("" if earlier is None else
+                                                          " (its time when it ran)")))
             return
         print(f"[{name}] hoflow {' '.join(args)}", flush=True)
         t0 = time.perf_counter()
@@ -85,7 +96,14 @@ class Runner:
         if rc != 0:
             tail = log.read_text(errors="replace").strip().splitlines()[-3:]
             raise StepFailed(f"step {name} failed (exit {rc}, log {log}): " + " | ".join(tail))
+        self.record[name] = round(dt, 2)
+        atomic_write_text(self.record_path, json.dumps(self.record, indent=1) + "\n")
         print(f"[{name}] {dt:.1f} s", flush=True)
+
+    def total_seconds(self) -> float | None:
+        """Sum of every step's own time (reused ones as timed when they ran), if all known."""
+        ts = [t for _, t, _ in self.times]
+        return None if any(t is None for t in ts) else float(sum(ts))
 
 
 def _train_args(steps: int, batch: int, lr: tuple, out: Path, seed: int) -> list[str]:
@@ -239,6 +257,10 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
     times = Table(["step", "seconds", "status"])
     for name, dt, st in r.times:
         times.add([name, fmt(dt), st])
+    steps_total = r.total_seconds()
+    if steps_total is not None and any(st.startswith("reused") for _, _, st in r.times):
+        notes.append(f"the steps' own times add up to {steps_total / 60:.1f} min "
+                     "(reused steps counted as timed when they ran)")
     sections = [("Paper-style table (held-out objects)", paper_table(evals)),
                 ("Inter-VAE reconstruction (test split)", vae_table(w / "vae_eval.json")),
                 ("Step times", times)]

@@ -218,6 +218,7 @@ def main(argv=None) -> int:
         frames, n_train = 160, args.train_items
     machine = machine_info(dev)
     print(machine, flush=True)
+    busy = busy_warning()     # before our own threads raise the load average
     tmp = None
     if args.data:
         store_path = Path(args.data)
@@ -255,8 +256,8 @@ def main(argv=None) -> int:
              "the VAE's once-per-object grouping is cached per object id (2 objects here), so "
              "after warm-up it is never recomputed; per-frame grouping recomputes FPS + ball "
              "query for every frame"]
-    if busy_warning():
-        notes.append(busy_warning())
+    if busy:
+        notes.append(busy)
     if args.quick:
         notes.insert(0, "QUICK SMOKE RUN: tiny presets, 16 frames; numbers mean nothing")
     argv_list = sys.argv[1:] if argv is None else list(argv)

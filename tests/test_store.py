@@ -152,6 +152,18 @@ def test_right_hand_only_store(tmp_path):
         _write(tmp_path / "r2", _sequences()[:2], bps_fn=False, hands=("right",))
 
 
+
+def test_flow_model_generates_only_the_hands_its_data_has(tmp_path):
+    """Right-hand-only data in a store with both hands' columns (prepare's default) must not
+    give the flow model a phantom left hand; one left-hand sequence brings it back."""
+    from hoflow.training.flow import present_hands
+
+    right_only = [s for s in _sequences() if "left" not in s.hands]
+    store = _write(tmp_path / "a", right_only, bps_fn=False)
+    assert store.info["hands"] == ["right", "left"]
+    assert present_hands(store) == ["right"]
+    assert present_hands(_write(tmp_path / "b", _sequences(), bps_fn=False)) == ["right", "left"]
+
 def _folder(tmp_path, seqs):
     root = tmp_path / "motions"
     root.mkdir()

@@ -35,6 +35,19 @@ from hoflow.training.vae import TOKEN_FIELD
 KIND = "flow"
 
 
+def present_hands(store: Store, split: str = "train") -> list[str]:
+    """The hands the model will generate: those present in at least one ``split`` sequence.
+
+    A store keeps columns for every hand it was prepared with (``--hands right,left`` by
+    default), but right-hand-only data (GraspXL, the synthetic generator) leaves ``left_present``
+    false everywhere; decoding that hand's latent would add a phantom hand to every sample."""
+    sp = store.split(split)
+    columns = list(store.info.get("hands", ["right"]))
+    present = [h for h in columns if f"{h}_present" not in sp.fields
+               or bool(np.any(sp.batch(np.arange(len(sp)), [f"{h}_present"])[f"{h}_present"]))]
+    return present or columns
+
+
 class FlowItems:
     """Batches of ``tokens`` (B,L,D) standardised, ``e_text`` (B,T), ``e_bps`` (B,4096)."""
 
@@ -97,7 +110,7 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
     model = FlowModel(cfg)
     model_config = {"flow": cfg.to_dict(), "token_mean": mean.tolist(),
                     "token_std": std.tolist(), "vae": vae_ck["config"] if vae_ck else None,
-                    "hands": list(store.info.get("hands", ["right"])),
+                    "hands": present_hands(store),
                     "fps": float(store.split("train").batch([0], ["fps"])["fps"][0]),
                     "frames": store.frames}
     vae_state = None if vae_ck is None else (vae_ck["ema"] if vae_ck.get("ema")
