@@ -226,7 +226,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
                                          "--variant", variant, "--preset", b["flow_preset"], *dev,
                                          *_train_args(b["flow_steps"], b["flow_batch"],
-                                                      b["flow_lr"], out, args.seed)], done=out / "last.pt")
+                                                      b["flow_lr"], out, args.seed)],
+                   done=out / "last.pt")
             samples = w / f"samples_{tag}"
             pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
             r.step(f"sample_{tag}", ["sample", "--checkpoint", str(out / "last.pt"), "--data",

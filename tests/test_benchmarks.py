@@ -109,3 +109,24 @@ def test_quality_tables(tmp_path):
     v.write_text(json.dumps({"E_j_mm": 12.5, "E_v_mm": 13.0, "E_o_mm": 4.0,
                              "CD_o_cm2": 0.5, "items": 7}))
     assert str(vae_table(v)).splitlines()[2] == "| 12.5 | 13 | 4 | 0.5 | 7 |"
+
+
+def test_quality_runner_reports_reused_steps_with_their_recorded_time(tmp_path):
+    import os
+
+    from benchmarks.quality import Runner, StepFailed
+
+    first = Runner(tmp_path, reuse=False, env=dict(os.environ))
+    first.step("cli_help", ["--help"])           # a real (fast) hoflow call
+    recorded = json.loads((tmp_path / "logs" / "times.json").read_text())["cli_help"]
+    assert recorded == round(first.times[0][1], 2) and recorded > 0
+    with pytest.raises(StepFailed, match="bad_step"):
+        first.step("bad_step", ["no-such-command"])
+    assert "bad_step" not in json.loads((tmp_path / "logs" / "times.json").read_text())
+
+    again = Runner(tmp_path, reuse=True, env=dict(os.environ))
+    again.step("cli_help", ["--help"], done=tmp_path / "logs")   # output exists: reused
+    again.step("never_ran", ["--help"], done=tmp_path / "logs")
+    assert again.times[0] == ("cli_help", recorded, "reused (its time when it ran)")
+    assert again.times[1] == ("never_ran", None, "reused")
+    assert again.total_seconds() is None                          # one time unknown
