@@ -43,9 +43,8 @@ def present_hands(store: Store, split: str = "train") -> list[str]:
     false everywhere; decoding that hand's latent would add a phantom hand to every sample."""
     sp = store.split(split)
     columns = list(store.info.get("hands", ["right"]))
-    present = [h for h in columns if f"{h}_present" not in sp.fields
-               or bool(np.any(sp.batch(np.arange(len(sp)), [f"{h}_present"])[f"{h}_present"]))]
-    return present or columns
+    flags = sp.batch(np.arange(len(sp)), [f"{h}_present" for h in columns])  # always stored
+    return [h for h in columns if flags[f"{h}_present"].any()] or columns
 
 
 class FlowItems:
