@@ -7,13 +7,16 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PIP_FLAGS ?= --disable-pip-version-check --progress-bar off
 
-.PHONY: demo test install clean bench chromium
+LOCK := constraints.txt
+
+.PHONY: demo test install clean bench chromium lock fresh-test
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install $(PIP_FLAGS) "torch==2.13.0" -e ".[all,dev]"
+# -c $(LOCK): the exact versions the suite passed with (reproducible set-up; `make lock` renews).
+$(STAMP): pyproject.toml $(LOCK) | $(BIN)/python
+	$(BIN)/pip install $(PIP_FLAGS) -c $(LOCK) "torch==2.13.0" -e ".[all,dev]"
 	@touch $(STAMP)
 
 # Headless Chromium for the viewer's browser tests (Debian package; skipped cleanly if absent).
@@ -29,6 +32,14 @@ demo: install
 
 test: install chromium
 	$(BIN)/python -m pytest -q
+
+# Re-resolve pyproject.toml's ranges in a fresh venv, run the suite there, write $(LOCK) if it passes.
+lock:
+	PY=$(PY) bash tools/lock.sh
+
+# Clone the committed tree into a temp dir and run .ci/run (= make test) there: what CI does.
+fresh-test:
+	bash tools/fresh_test.sh
 
 bench: install
 	$(BIN)/python -m benchmarks.sampling
