@@ -8,17 +8,33 @@ Each subcommand lives in ``hoflow/commands/<name>.py`` and defines::
     def run(args: argparse.Namespace) -> int: ...                  # exit code
 
 Modules are imported only when their command runs, so ``hoflow --help`` stays fast (no torch).
-A :class:`hoflow.errors.HoflowError` becomes one line on stderr and exit code 2.
+
+Exit codes and messages (never a raw traceback unless asked for):
+
+* a :class:`hoflow.errors.HoflowError` (bad input) -> its one line on stderr, exit 2;
+  a bad option value -> argparse's one line (``argument --steps: ...``), exit 2;
+* any other exception -> one line (command, stage, exception type and message, and the path of
+  the full traceback saved under ``$TMPDIR``), exit 1; ``--debug`` (before or after the
+  command) or ``HOFLOW_DEBUG=1`` prints the traceback instead;
+* Ctrl-C -> exit 130; SIGTERM is turned into the same interrupt (so atomic writes remove their
+  temporary files) -> exit 143.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import signal
 import sys
+import tempfile
+import time
+import traceback
+import warnings
 
 from hoflow import __version__
-from hoflow.errors import HoflowError
+from hoflow.errors import HoflowError, Terminated, stage_of
 
 # name -> help line. The help text lives here (not in the module) so listing is import-free.
 COMMANDS: dict[str, str] = {
@@ -44,8 +60,15 @@ def _load(name: str):
         raise
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad option in one line (not the whole usage block)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser(name: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hoflow",
         description="hoflow: text- and mesh-conditioned 3D hand-object interaction motion.",
         epilog="examples:\n  hoflow demo\n  hoflow generate --text 'pick up the mug' "
@@ -53,6 +76,8 @@ def build_parser(name: str | None = None) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"hoflow {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="print full tracebacks (also HOFLOW_DEBUG=1; any position)")
     sub = parser.add_subparsers(dest="command", metavar="<command>")
     for cmd, help_line in COMMANDS.items():
         if cmd != name:
@@ -67,27 +92,103 @@ def build_parser(name: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _split_debug(argv: list[str]) -> tuple[list[str], bool]:
+    """Remove every ``--debug`` before a ``--`` separator: it is accepted in any position."""
+    end = argv.index("--") if "--" in argv else len(argv)
+    rest = [a for a in argv[:end] if a != "--debug"]
+    return rest + argv[end:], len(rest) < end
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _save_traceback(command: str, exc: BaseException) -> str | None:
+    """Write the traceback to ``$TMPDIR/hoflow-<command>-<time>-<pid>.traceback.txt``
+    (atomically); return its path, or None if even that failed."""
+    from hoflow.utils.io import atomic_write_text
+
+    text = (f"hoflow {__version__} {command}\nargv: {sys.argv!r}\n\n"
+            + "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+    name = f"hoflow-{command}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.traceback.txt"
+    try:
+        return str(atomic_write_text(os.path.join(tempfile.gettempdir(), name), text))
+    except Exception:  # noqa: BLE001 - the report must not fail because of the disk
+        return None
+
+
+def _crash_line(command: str, exc: BaseException, saved: str | None = None,
+                debug: bool = False) -> str:
+    """``hoflow CMD: unexpected error while STAGE: Type: message (traceback saved to ...)``."""
+    where = stage_of(exc)
+    msg = " ".join(str(exc).split()) or "(no message)"
+    line = (f"hoflow {command}: unexpected error" + (f" while {where}" if where else "")
+            + f": {type(exc).__name__}: {msg}")
+    if debug:
+        return line
+    return line + (f" (traceback saved to {saved}; rerun with --debug to print it)" if saved
+                   else " (rerun with --debug for the traceback)")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    argv, debug = _split_debug(argv)
+    debug = debug or os.environ.get("HOFLOW_DEBUG", "").strip() not in ("", "0")
+    old = None
+    with contextlib.suppress(ValueError):  # not the main thread (embedded use): leave it be
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+    shown = warnings.showwarning
+    if not debug:  # a warning is one line too (not file:line plus the source line)
+        warnings.showwarning = _one_line_warning
+    try:
+        return _main(argv, debug)
+    finally:
+        warnings.showwarning = shown
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    kind = "" if category is UserWarning else f" ({category.__name__})"
+    text = " ".join(str(message).split())
+    print(f"hoflow: warning{kind}: {text}", file=file or sys.stderr)
+
+
+def _main(argv: list[str], debug: bool) -> int:
     name = next((a for a in argv if not a.startswith("-")), None)
     name = name if name in COMMANDS else None
-    parser = build_parser(name)
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 0
-    mod = _load(args.command)
-    if mod is None:
-        print(f"hoflow {args.command}: not built yet", file=sys.stderr)
-        return 0 if args.command == "demo" else 2
+    command = name or "hoflow"
     try:
+        parser = build_parser(name)
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 0
+        mod = _load(args.command)
+        if mod is None:
+            print(f"hoflow {args.command}: not built yet", file=sys.stderr)
+            return 0 if args.command == "demo" else 2
         return int(mod.run(args) or 0)
     except HoflowError as e:
-        print(f"hoflow {args.command}: error: {e}", file=sys.stderr)
+        if debug:
+            traceback.print_exc()
+        print(f"hoflow {command}: error: {e}", file=sys.stderr)
         return e.exit_code
-    except KeyboardInterrupt:
-        print(f"hoflow {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        if debug:
+            traceback.print_exc()
+        term = isinstance(e, Terminated)
+        print(f"hoflow {command}: {'terminated (SIGTERM)' if term else 'interrupted'}",
+              file=sys.stderr)
+        return 143 if term else 130
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - the CLI's promise: no raw traceback
+        if debug:
+            traceback.print_exc()
+        saved = None if debug else _save_traceback(command, e)
+        print(_crash_line(command, e, saved, debug), file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,15 +6,18 @@ code execution to describe its model.
 
 Sections (append new model configs in their own section, same style):
 
-1. generic helpers: :func:`to_dict`, :func:`from_dict` for any (nested) config dataclass
+1. generic helpers: :func:`to_dict`, :func:`from_dict`, :func:`apply_overrides` (type-checked
+   ``--set`` overrides) for any (nested) config dataclass
 2. Inter-VAE: :class:`PointNetConfig`, :class:`VAELossConfig`, :class:`VAEConfig`,
    presets ``tiny`` / ``small`` / ``paper`` in :data:`VAE_PRESETS`, :func:`get_vae_config`
-3. (reserved) flow model: ``FlowConfig`` + ``FLOW_PRESETS`` + ``get_flow_config``
+3. flow model: ``FlowConfig`` + ``FLOW_PRESETS`` + ``get_flow_config`` live in
+   :mod:`hoflow.models.flow_config` (built on the helpers of section 1)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -56,13 +59,19 @@ def from_dict(cls: type[T], data: dict, source: str = "config") -> T:
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - names)
     if unknown:
-        raise InputError(source, unknown[0], f"one of the {cls.__name__} fields {sorted(names)}")
+        raise InputError(source, None, f"a {cls.__name__} field, one of "
+                         f"{', '.join(sorted(names))}", got=repr(unknown[0]))
     kwargs = {k: _typed(hints[k], v, f"{source}.{k}") for k, v in data.items()}
     return cls(**kwargs)
 
 
 def _typed(hint: Any, value: Any, source: str) -> Any:
-    """Convert a plain value back to the annotated type (nested dataclasses, tuples)."""
+    """Check a plain value against its annotation and convert it back (nested dataclasses,
+    tuples; an int where a float is annotated becomes that float).
+
+    A wrong type is an :class:`InputError` naming ``source`` (``--set: hidden_dim: expected an
+    integer, got 'abc'``): a value that only fails deep inside a model's constructor would
+    surface as a raw traceback far from the option that caused it."""
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
@@ -71,26 +80,72 @@ def _typed(hint: Any, value: Any, source: str) -> Any:
         return from_dict(hint, value, source)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise InputError(source, None, "a list", got=type(value).__name__)
+            raise InputError(source, None, "a list", got=repr(value))
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_typed(args[0], v, source) for v in value)
+        if len(args) != len(value):
+            raise InputError(source, None, f"a list of {len(args)} values", got=repr(value))
         return tuple(_typed(a, v, source) for a, v in zip(args, value))
+    return _scalar(hint, value, source)
+
+
+_SCALARS = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string"}
+
+
+def _scalar(hint: Any, value: Any, source: str) -> Any:
+    """``value`` as the scalar type ``hint`` (bool / int / float / str); other hints pass."""
+    if hint not in _SCALARS:
+        return value
+    ok = isinstance(value, hint) and not (hint is int and isinstance(value, bool))
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        value, ok = float(value), True
+    if ok and hint is float and not math.isfinite(value):
+        ok = False
+    if not ok:
+        raise InputError(source, None, _SCALARS[hint], got=repr(value))
     return value
 
 
-def _replace_nested(cfg: T, overrides: dict, source: str) -> T:
-    """``dataclasses.replace`` where a dict value partially overrides a nested config."""
+def _replace_nested(cfg: T, overrides: dict, source: str, prefix: str = "") -> T:
+    """``dataclasses.replace`` where a dict value partially overrides a nested config; every
+    value is type-checked against the field's annotation (:func:`_typed`). ``prefix``: the
+    dotted path of ``cfg`` inside the top-level config, for messages."""
     names = {f.name for f in dataclasses.fields(cfg)}  # type: ignore[arg-type]
+    hints = typing.get_type_hints(type(cfg))
     changes = {}
     for key, value in overrides.items():
         if key not in names:
-            raise InputError(source, key, f"one of the {type(cfg).__name__} fields {sorted(names)}")
+            raise InputError(source, None, f"a {type(cfg).__name__} field, one of "
+                             f"{', '.join(sorted(names))}", got=repr(prefix + key))
         current = getattr(cfg, key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            value = _replace_nested(current, value, f"{source}.{key}")
+            value = _replace_nested(current, value, source, f"{prefix}{key}.")
+        else:
+            value = _typed(hints[key], value, f"{source}: {prefix}{key}")
         changes[key] = value
     return dataclasses.replace(cfg, **changes)  # type: ignore[type-var]
+
+
+def apply_overrides(cfg: T, overrides: dict | None, source: str = "--set") -> T:
+    """``cfg`` with ``--set`` style overrides (nested dicts allowed), type-checked and then
+    validated (``cfg.validate(source)`` when the config defines it)."""
+    if overrides:
+        cfg = _replace_nested(cfg, overrides, source)
+    return cfg.validate(source) if hasattr(cfg, "validate") else cfg
+
+
+def check_positive(cfg: Any, source: str, names: typing.Iterable[str], minimum: float = 1,
+                   what: str | None = None) -> None:
+    """Each field in ``names`` (a number or a tuple of numbers) is ``>= minimum``."""
+    for name in names:
+        value = getattr(cfg, name)
+        items = value if isinstance(value, tuple) else (value,)
+        flat = [x for v in items for x in (v if isinstance(v, tuple) else (v,))]
+        if not flat or any(x < minimum for x in flat):
+            default = (f"values of at least {minimum:g}" if isinstance(value, tuple)
+                       else f"at least {minimum:g}")
+            raise InputError(source, name, what or default, got=value)
 
 
 # =============================================================================================
@@ -175,6 +230,18 @@ class VAEConfig:
     def validate(self, source: str = "VAEConfig") -> "VAEConfig":
         """Check cross-field consistency; returns ``self`` or raises :class:`InputError`."""
         p = self.pointnet
+        check_positive(self, source, ("num_points", "frames", "branch_dim", "hidden_dim",
+                                      "dilation_growth", "latent_dim"))
+        check_positive(self, source, ("res_depth",), minimum=0)
+        check_positive(p, f"{source}: pointnet", ("sa_npoints", "sa_nsamples", "sa_mlps",
+                                                  "global_mlp", "cache_size"))
+        if not all(r > 0 for r in p.sa_radii):
+            raise InputError(source, "pointnet.sa_radii", "positive fractions of the object "
+                             "radius", got=p.sa_radii)
+        loss = self.loss
+        check_positive(loss, f"{source}: loss", [f.name for f in dataclasses.fields(loss)
+                                                 if f.name != "mesh_frame_stride"], minimum=0)
+        check_positive(loss, f"{source}: loss", ("mesh_frame_stride",))
         n_layers = len(p.sa_npoints)
         if not (len(p.sa_radii) == len(p.sa_nsamples) == len(p.sa_mlps) == n_layers):
             raise InputError(source, "pointnet", "sa_npoints/sa_radii/sa_nsamples/sa_mlps of "
@@ -241,12 +308,10 @@ def get_vae_config(name: str, **overrides: Any) -> VAEConfig:
     nested config, e.g. ``get_vae_config('small', loss={'w_mesh': 10.0})``)."""
     if name not in VAE_PRESETS:
         raise InputError("--preset", None, f"one of {sorted(VAE_PRESETS)}", got=repr(name))
-    cfg = VAE_PRESETS[name]()
-    if overrides:
-        cfg = _replace_nested(cfg, overrides, f"preset {name}")
-    return cfg.validate(f"preset {name}")
+    return apply_overrides(VAE_PRESETS[name](), overrides, f"preset {name}")
 
 
 # =============================================================================================
-# 3. Flow model (reserved: FlowConfig, FLOW_PRESETS, get_flow_config go here)
+# 3. Flow model: FlowConfig, FLOW_PRESETS and get_flow_config are in
+#    hoflow/models/flow_config.py (they use apply_overrides / from_dict above)
 # =============================================================================================

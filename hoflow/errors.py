@@ -6,6 +6,9 @@ file, a malformed field, an unsupported option. Programming errors stay ordinary
 
 from __future__ import annotations
 
+import contextlib
+from typing import Iterator
+
 
 class HoflowError(Exception):
     """A user-facing error. ``str(err)`` is the one line the CLI prints."""
@@ -36,3 +39,28 @@ class OutputExistsError(HoflowError):
 
     def __init__(self, path: object):
         super().__init__(f"{path}: already exists; pass --force to overwrite it")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, Slurm, Docker) turned into an interrupt, so the same clean-up runs as
+    for Ctrl-C (atomic writes remove their temporary files); the CLI exits 143 for it."""
+
+
+@contextlib.contextmanager
+def stage(name: str) -> Iterator[None]:
+    """Mark the enclosed block as stage ``name`` ('loading model', 'sampling', 'writing', ...).
+
+    An exception leaving the block remembers the innermost stage it came from
+    (:func:`stage_of`), so the CLI's one-line crash report can say where it happened."""
+    try:
+        yield
+    except BaseException as e:
+        if getattr(e, "_hoflow_stage", None) is None:
+            with contextlib.suppress(AttributeError, TypeError):
+                e._hoflow_stage = name
+        raise
+
+
+def stage_of(exc: BaseException) -> str | None:
+    """The innermost :func:`stage` that ``exc`` propagated through, or None."""
+    return getattr(exc, "_hoflow_stage", None)

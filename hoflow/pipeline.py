@@ -17,7 +17,6 @@ only), un-standardise the tokens, decode them with the frozen Inter-VAE decoders
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -27,9 +26,9 @@ import torch
 
 from hoflow.config import VAEConfig
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
+from hoflow.data.user_mesh import prepare_object
 from hoflow.errors import InputError
 from hoflow.geometry.bps import bps_encode
-from hoflow.geometry.mesh import center_mesh, load_mesh, validate_mesh
 from hoflow.models.conditioning import get_text_encoder
 from hoflow.models.flow_config import FlowConfig
 from hoflow.models.mar import FlowModel
@@ -37,6 +36,7 @@ from hoflow.sampling.decode import decode_tokens
 from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.distributed import resolve_device
 from hoflow.training.vae import build_vae
+from hoflow.utils.checks import check_sampling
 
 BUNDLED = {"small": "hoflow-small.pt"}
 
@@ -108,28 +108,9 @@ class Pipeline:
     # ------------------------------------------------------------------------ inputs
     def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
                        seed: int = 0) -> ObjectInfo:
-        """A mesh path, a (vertices, faces) pair, or an ObjectInfo -> centred ObjectInfo."""
-        if isinstance(mesh, ObjectInfo):
-            return mesh
-        if isinstance(mesh, (str, Path)):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                m = load_mesh(mesh, scale=scale)
-            if m.likely_millimetres:
-                raise InputError(mesh, "size", "an object in metres (largest extent "
-                                 f"{float(np.ptp(m.vertices, 0).max()):.1f} m looks like "
-                                 "millimetres; pass --scale 0.001)")
-            v, f = m.vertices, m.faces
-            name = name or Path(mesh).stem
-        else:
-            v, f = validate_mesh(*mesh)
-            v = v * (scale or 1.0)
-        extent = float(np.ptp(v, axis=0).max())
-        if not 0.01 <= extent <= 0.6:
-            raise InputError(name or "mesh", "size", "a hand-held object 1-60 cm across "
-                             "(use --scale to convert units)", got=f"{extent * 100:.1f} cm")
-        v, _ = center_mesh(v, "bbox")
-        return ObjectInfo.from_mesh(name or "object", v.astype(np.float32), f, seed=seed)
+        """A mesh path, a (vertices, faces) pair, or an ObjectInfo -> centred ObjectInfo
+        (see :func:`hoflow.data.user_mesh.prepare_object`)."""
+        return prepare_object(mesh, name=name, scale=scale, seed=seed)
 
     # ------------------------------------------------------------------------ generation
     @torch.no_grad()
@@ -144,12 +125,17 @@ class Pipeline:
                       seed: int = 0, iterations: int | None = None, cfg: float | None = None,
                       solver: str | None = None, steps: int | None = None,
                       frames: int | None = None, hands: tuple[str, ...] | None = None,
-                      bf16: bool = False, progress=None) -> list[list[Sequence]]:
-        """Many (prompt, mesh) requests x K samples in ONE batched sampler run.
+                      bf16: bool = False, progress=None, max_batch: int = 64
+                      ) -> list[list[Sequence]]:
+        """Many (prompt, mesh) requests x K samples, batched.
 
         Sample k of request r uses the generator seeded ``seed + 1000·r + k``, so a sample
-        does not depend on what else is in the batch.
+        does not depend on what else is in the batch. The sampler runs over at most
+        ``max_batch`` rows at a time (memory stays bounded for large K); ``progress(done,
+        total)`` counts unmasking iterations over all batches. Settings out of range (see
+        :func:`hoflow.utils.checks.check_sampling`) raise InputError before any work.
         """
+        check_sampling(num_samples, seed, iterations, steps, cfg, frames)
         t0 = time.perf_counter()
         c = self.cfg
         L = c.num_tokens if frames is None else _tokens_for(frames, c.num_tokens)
@@ -158,19 +144,32 @@ class Pipeline:
         e_text = get_text_encoder(c.text_encoder).encode(texts)
         e_bps = torch.from_numpy(bps_encode(np.stack([o.points for o in objs])))
         rows = [(r, k) for r in range(len(requests)) for k in range(num_samples)]
-        idx = torch.tensor([r for r, _ in rows])
-        noise, orders = [], []
-        for r, k in rows:
-            g = torch.Generator().manual_seed(seed + 1000 * r + k)
-            noise.append(torch.randn(L, c.token_dim, generator=g))
-            orders.append(torch.argsort(torch.rand(L, generator=g)))
-        dev = self.device
-        out = self.sampler("bf16" if bf16 else "fp32").sample(
-            e_text[idx].to(dev), e_bps[idx].to(dev),
-            iterations=iterations or c.iterations, cfg=c.cfg if cfg is None else cfg,
-            solver=solver or c.solver, steps=steps or c.ode_steps, noise=torch.stack(noise),
-            orders=torch.stack(orders), num_tokens=L, progress=progress)
-        tokens = out.tokens.float() * self.std + self.mean
+        chunks = [rows[i:i + max(1, max_batch)] for i in range(0, len(rows), max(1, max_batch))]
+        sampler = self.sampler("bf16" if bf16 else "fp32")
+        done_chunks = [0]
+
+        def tick(done, total):  # one bar over every chunk's iterations
+            if progress is not None:
+                progress(done_chunks[0] * total + done, len(chunks) * total)
+        parts, head_rows = [], 0
+        for chunk in chunks:
+            noise, orders = [], []
+            for r, k in chunk:
+                g = torch.Generator().manual_seed(seed + 1000 * r + k)
+                noise.append(torch.randn(L, c.token_dim, generator=g))
+                orders.append(torch.argsort(torch.rand(L, generator=g)))
+            idx = torch.tensor([r for r, _ in chunk])
+            dev = self.device
+            out = sampler.sample(
+                e_text[idx].to(dev), e_bps[idx].to(dev),
+                iterations=iterations or c.iterations, cfg=c.cfg if cfg is None else cfg,
+                solver=solver or c.solver, steps=steps or c.ode_steps,
+                noise=torch.stack(noise), orders=torch.stack(orders), num_tokens=L,
+                progress=tick)
+            parts.append(out.tokens.float())
+            head_rows += out.head_rows
+            done_chunks[0] += 1
+        tokens = torch.cat(parts) * self.std + self.mean
         if self.vae is None:
             from hoflow.training.pose_tokens import decode_pose_tokens
             dec = decode_pose_tokens(tokens, tuple(hands or self.hands))
@@ -195,7 +194,7 @@ class Pipeline:
                                       "cfg": c.cfg if cfg is None else cfg,
                                       "solver": solver or c.solver,
                                       "steps": steps or c.ode_steps}}))
-        self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), out.head_rows)
+        self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), head_rows)
         return results
 
 

@@ -42,6 +42,17 @@ def test_bundled_pipeline_is_seeded_and_batched(tmp_path):
     np.testing.assert_allclose(a[1][1].hands["right"].hand_pose,
                                c[1][1].hands["right"].hand_pose, atol=1e-5)
     assert not np.allclose(a[1][0].object_pose, b[0][0].object_pose)  # request index differs
+    # batched internally (max_batch rows per sampler run): same samples, one progress count
+    ticks = []
+    d = pipe.generate_many([("pour from the bottle", obj), ("lift the bottle", obj)],
+                           num_samples=2, seed=7, iterations=6, max_batch=3,
+                           progress=lambda done, total: ticks.append((done, total)))
+    for ra, rd in zip(a, d):
+        for sa, sd in zip(ra, rd):
+            np.testing.assert_allclose(sa.hands["right"].hand_pose, sd.hands["right"].hand_pose,
+                                       atol=1e-4)
+    assert ticks[-1][0] == ticks[-1][1] == 2 * 6 and [t for t, _ in ticks] == sorted(
+        t for t, _ in ticks)
     R = a[0][0].object_pose[:, :3, :3]
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.tile(np.eye(3), (160, 1, 1)),
                                atol=1e-4)

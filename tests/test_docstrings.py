@@ -29,6 +29,10 @@ MODULES = [
     "hoflow.data.synth.prompts", "hoflow.data.synth.generate", "hoflow.training.bundle",
     "hoflow.training.evaluate_vae", "hoflow.metrics.volume", "hoflow.metrics.protocols",
     "hoflow.metrics.evaluate",
+    "hoflow.errors", "hoflow.utils.checks", "hoflow.utils.pool", "hoflow.data.motion_file",
+    "hoflow.data.user_mesh", "hoflow.commands._prompts", "hoflow.training.runs",
+    "hoflow.geometry.repair", "hoflow.geometry.orient", "hoflow.geometry.solid",
+    "hoflow.metrics.decimate",
 ]
 
 

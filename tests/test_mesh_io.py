@@ -13,6 +13,7 @@ import trimesh
 from hoflow.errors import InputError
 from hoflow.geometry import (Mesh, UnitsWarning, center_mesh, load_mesh, sample_surface,
                              validate_mesh, watertight_report)
+from hoflow.geometry.mesh import SUPPORTED_FORMATS
 
 BOX_EXTENTS = (0.3, 0.2, 0.1)  # metres; volume 0.006 m^3, area 2*(0.06+0.03+0.02) = 0.22 m^2
 
@@ -142,6 +143,37 @@ def test_unreadable_binary(tmp_path):
     p = tmp_path / "junk.ply"
     p.write_bytes(b"\x00\x01\x02garbage" * 20)
     _one_line_error(p, "expected a readable .ply mesh")
+
+
+GARBAGE = {
+    "random_bytes": bytes(np.random.default_rng(0).integers(0, 256, 3000, dtype=np.uint8)),
+    "text": b"this is not a mesh\nat all, just words\n" * 20,
+    "json": b'{"meshes": [1, 2, 3]}',
+}
+
+
+@pytest.mark.parametrize("ext", [e.lstrip(".") for e in SUPPORTED_FORMATS])
+@pytest.mark.parametrize("kind", sorted(GARBAGE))
+def test_garbage_of_every_format_is_one_clear_line(tmp_path, ext, kind):
+    # regression: a garbage STL reported "No module named 'charset_normalizer'" (trimesh's
+    # text decoder), a garbage .gltf "FileNotFoundError: model.gltf"
+    p = tmp_path / f"junk.{ext}"
+    p.write_bytes(GARBAGE[kind])
+    msg = _one_line_error(p, r"expected (a readable \.\w+ mesh|at least one triangle)")
+    for internal in ("charset_normalizer", "module", "model.gltf", "Traceback"):
+        assert internal not in msg, msg
+
+
+def test_real_binary_and_ascii_stl_still_load(tmp_path):
+    m = box()
+    m.export(tmp_path / "b.stl")                                     # binary
+    (tmp_path / "a.stl").write_text(trimesh.exchange.stl.export_stl_ascii(m))
+    for name in ("b.stl", "a.stl"):
+        v, f = load_mesh(tmp_path / name)
+        assert f.shape == (12, 3) and watertight_report(v, f).volume == pytest.approx(0.006,
+                                                                                     rel=1e-5)
+    m.export(tmp_path / "m.gltf")
+    assert load_mesh(tmp_path / "m.gltf").faces.shape == (12, 3)
 
 
 def test_bad_scale(tmp_path):

@@ -209,8 +209,8 @@ def test_prepare_interrupted_then_resume_equals_uninterrupted(tmp_path, monkeypa
             raise RuntimeError("simulated crash")
         return real_load(path)
     monkeypatch.setattr(prep, "_load_motion", failing_load)
-    with pytest.raises(RuntimeError):
-        _prepare(root, tmp_path / "part")
+    # the CLI reports an unexpected error in one line (exit 1) instead of a traceback
+    assert _prepare(root, tmp_path / "part") == 1
     info = json.loads((tmp_path / "part" / "store.json").read_text())
     assert [s["count"] for s in info["shards"]] == [2] and info["status"] == "writing"
     assert [p.name for p in (tmp_path / "part" / "splits" / "train").iterdir()] == ["shard-00000"]
@@ -222,8 +222,7 @@ def test_prepare_interrupted_then_resume_equals_uninterrupted(tmp_path, monkeypa
     def failing_json(path, obj):
         raise OSError("disk full (simulated)")
     monkeypatch.setattr(sw, "_write_json", failing_json)
-    with pytest.raises(OSError):
-        _prepare(root, tmp_path / "part", "--resume")
+    assert _prepare(root, tmp_path / "part", "--resume") == 1
     monkeypatch.setattr(sw, "_write_json", real_json)
     split_dir = tmp_path / "part" / "splits" / "train"
     assert sorted(p.name for p in split_dir.iterdir()) == ["shard-00000"]

@@ -24,8 +24,11 @@ def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> N
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--init", default=None, help="start from this checkpoint's weights "
                    "(pre-train -> fine-tune)")
-    p.add_argument("--resume", action="store_true", help="continue OUT/last.pt exactly")
-    p.add_argument("--force", action="store_true", help="overwrite an existing run in OUT")
+    p.add_argument("--resume", action="store_true", help="continue OUT/last.pt exactly (with "
+                   "the run's own model config; without OUT/last.pt a new run starts, said in "
+                   "one line)")
+    p.add_argument("--force", action="store_true", help="start over, replacing the run in OUT "
+                   "(only files a hoflow run wrote: last.pt, config.json, log.csv)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a model config field (JSON value; dots reach nested fields), "
                    "e.g. --set loss.w_mesh=10 (vae), --set hidden=512 (flow)")
@@ -33,6 +36,8 @@ def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> N
 
 
 def train_config(args: argparse.Namespace):
+    """The :class:`~hoflow.training.loop.TrainConfig` of the parsed options (unvalidated:
+    call ``.validate()``)."""
     from hoflow.training.loop import TrainConfig
 
     return TrainConfig(max_steps=args.max_steps, batch_size=args.batch_size, lr=args.lr,

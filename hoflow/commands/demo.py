@@ -6,7 +6,10 @@ import argparse
 import time
 from pathlib import Path
 
-from hoflow.commands.generate import add_sampling_args, generate_and_write
+from hoflow.commands.generate import (add_sampling_args, check_checkpoint, check_hand,
+                                     check_outputs, generate_and_write)
+from hoflow.errors import InputError, stage
+from hoflow.utils.io import check_output_dir
 
 EXAMPLES = """examples:
   hoflow demo                              # writes hoflow_demo/ (motion files + index.html)
@@ -40,13 +43,22 @@ def builtin_object(family: str = "mug", seed: int = 0):
 
 
 def run(args: argparse.Namespace) -> int:
-    from hoflow.pipeline import Pipeline
-
     t0 = time.perf_counter()
-    pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device, mano_dir=args.mano_dir)
-    obj = builtin_object(args.object_family, args.seed)
-    summary = generate_and_write(pipe, [(args.text, obj)], Path(args.out), args,
-                                 names=[f"demo_{obj.name}"])
+    with stage("checking inputs"):  # everything before the model loads
+        if not args.text.strip():
+            raise InputError("--text", None, "a non-empty prompt")
+        check_checkpoint(args.checkpoint)
+        check_output_dir(args.out)
+        check_hand(args)
+        obj = builtin_object(args.object_family, args.seed)
+        names = [f"demo_{obj.name}"]
+        check_outputs(Path(args.out), names, args)
+    with stage("loading the model"):
+        from hoflow.pipeline import Pipeline
+        pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device,
+                                        mano_dir=args.mano_dir)
+    summary = generate_and_write(pipe, [(args.text.strip(), obj)], Path(args.out), args,
+                                 names=names)
     print(f"demo: {summary['sequences']} sample(s) of '{args.text}' in "
           f"{time.perf_counter() - t0:.1f} s (sampling {summary['seconds_per_sequence']:.2f} s "
           f"per sequence)")

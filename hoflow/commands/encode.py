@@ -30,7 +30,16 @@ def run(args: argparse.Namespace) -> int:
     from hoflow.training.pose_tokens import encode_pose_store
     from hoflow.training.vae import encode_store, load_vae
 
+    from hoflow.data.store import Store
+
+    if args.batch_size < 1:
+        raise InputError("--batch-size", None, "at least 1", got=args.batch_size)
+    if not args.pose and not args.checkpoint:
+        raise InputError("--checkpoint", None, "a VAE checkpoint (or --pose)")
     splits = args.splits.split(",") if args.splits else None
+    store = Store(args.data)             # the store and its splits, before the VAE loads
+    for s in splits or []:
+        store.split(s)
     if args.pose:
         shapes = encode_pose_store(args.data, splits, args.batch_size, args.force,
                                    progress=not args.no_progress)

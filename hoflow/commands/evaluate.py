@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
+import sys
 
 EXAMPLES = """protocols (--protocol):
   exact      (default) geometrically correct: all frames; IV = exact volume of the sealed hand
@@ -52,6 +54,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="write the JSON report here")
     parser.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--skip-bad", action="store_true",
+                        help="report motion files that cannot be evaluated and go on")
     vae = _vae_module()
     if vae is not None and hasattr(vae, "configure"):
         parser.conflict_handler = "resolve"  # it may re-declare --out/--force with the same meaning
@@ -75,24 +79,107 @@ def run(args: argparse.Namespace) -> int:
             return 2
         return int(vae.run(args) or 0)
 
-    from hoflow.errors import InputError
+    from hoflow.errors import InputError, stage
     from hoflow.hands import load_hand
-    from hoflow.metrics.evaluate import evaluate_files, find_motion_files, format_table, to_json
-    from hoflow.utils.io import atomic_write_text, check_writable
+    from hoflow.metrics.evaluate import find_motion_files, format_table, to_json
+    from hoflow.utils.io import atomic_write_text, check_output_file
 
-    if args.contact_threshold is not None and not args.contact_threshold > 0:
+    if args.contact_threshold is not None and not (
+            math.isfinite(args.contact_threshold) and args.contact_threshold > 0):
         raise InputError("--contact-threshold", None, "a positive distance in metres",
                          got=args.contact_threshold)
     if args.out:
-        check_writable(args.out, args.force)  # fail before the work, not after
-    files = find_motion_files(args.paths)
+        check_output_file(args.out, args.force)  # fail before the work, not after
+    with stage("loading motion files"):
+        files, sides = _readable(find_motion_files(args.paths), args.skip_bad)
+    if args.hand == "mano":  # every file would fail on it: say so once, up front
+        from hoflow.hands import check_mano_files
+        check_mano_files(args.mano_dir, sorted(sides))
+
     def hands(side: str):  # loaded on first use: right-only data never needs MANO_LEFT
         return load_hand(args.hand, side=side, mano_dir=args.mano_dir)
-    report = evaluate_files(files, hands, args.protocol, args.contact_threshold,
-                            show_progress=not args.no_progress)
+    with stage("computing metrics"):
+        report = _evaluate(files, hands, args)
     report["hand_model"] = args.hand
     print(format_table(report))
     if args.out:
-        atomic_write_text(args.out, to_json(report), force=args.force)
+        with stage("writing the report"):
+            atomic_write_text(args.out, to_json(report), force=args.force)
         print(f"wrote {args.out}")
     return 0
+
+
+def _skip(path, err: BaseException) -> None:
+    print(f"skipped: {_named(path, err)}", file=sys.stderr)
+
+
+def _named(path, err: BaseException) -> str:
+    """The error's line, with the file named if the message does not name it already."""
+    from hoflow.errors import HoflowError
+    msg = str(err) if isinstance(err, HoflowError) else f"{type(err).__name__}: {err}"
+    return msg if str(path) in msg else f"{path}: {msg}"
+
+
+def _readable(files: list, skip_bad: bool) -> tuple[list, set]:
+    """The files that load as motion files, and the hand sides they use; a bad file raises
+    (naming it) or, with ``skip_bad``, is reported and left out."""
+    from hoflow.data.sequence import Sequence
+    from hoflow.errors import HoflowError, InputError
+
+    good, sides = [], set()
+    for f in files:
+        try:
+            sides.update(Sequence.load(f).hands)
+        except HoflowError as e:
+            if not skip_bad:
+                raise
+            _skip(f, e)
+            continue
+        good.append(f)
+    if not good:
+        raise InputError(" ".join(map(str, files)), None, "at least one readable motion file",
+                         got="none")
+    return good, sides
+
+
+class _Tracked(list):
+    """A list of paths that remembers which one is being iterated over (so an error inside
+    the evaluator, whose own message may not name the file, can be put on that file)."""
+
+    current = None
+
+    def __iter__(self):
+        for p in super().__iter__():
+            self.current = p
+            yield p
+        self.current = None  # past the last file: a later error is not a file's
+
+
+def _evaluate(files: list, hands, args) -> dict:
+    """``evaluate_files`` with every failure naming its file; with --skip-bad a file that
+    fails is reported, dropped and the evaluation rerun on the rest."""
+    from hoflow.errors import HoflowError, InputError, stage_of
+    from hoflow.metrics.evaluate import evaluate_files
+
+    files = list(files)
+    while True:
+        tracked = _Tracked(files)
+        try:
+            return evaluate_files(tracked, hands, args.protocol, args.contact_threshold,
+                                  show_progress=not args.no_progress)
+        except Exception as e:  # noqa: BLE001 - named per file, or skipped with --skip-bad
+            bad = tracked.current
+            if bad is None:
+                raise
+            if not args.skip_bad:
+                if isinstance(e, HoflowError):
+                    raise HoflowError(_named(bad, e)) from e
+                if stage_of(e) is None:  # the CLI's crash line then names the file
+                    e._hoflow_stage = f"computing metrics of {bad}"
+                raise
+            _skip(bad, e)
+            files.remove(bad)
+            if not files:
+                raise InputError(" ".join(args.paths), None, "at least one motion file that "
+                                 "can be evaluated", got="none") from None
+

@@ -5,6 +5,11 @@ from __future__ import annotations
 import argparse
 import time
 
+from hoflow.errors import stage
+from hoflow.utils.checks import arg_type, float_in, int_in
+
+MIN_FPS, MAX_FPS = 0.1, 240.0  # playback rates a video can carry sensibly (GIF frame <= 10 s)
+
 EXAMPLES = """Rendered by a small numpy z-buffer rasteriser (exact hand-object occlusion), then
 encoded with imageio-ffmpeg (.mp4, H.264) or Pillow (.gif). The camera is fixed and aimed at
 the interaction (object + touching hand); contact vertices (< 4.5 mm) are red.
@@ -26,11 +31,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing video")
     parser.add_argument("--camera", default="three-quarter",
                         help="preset or AZIMUTH,ELEVATION[,DISTANCE] (default three-quarter)")
-    parser.add_argument("--fps", type=float, default=None,
-                        help="playback frame rate (default: the motion's)")
+    parser.add_argument("--fps", type=arg_type(float_in, "--fps", MIN_FPS, MAX_FPS),
+                        default=None, help=f"playback frame rate, {MIN_FPS:g}..{MAX_FPS:g} "
+                        "(default: the motion's, divided by --every)")
     parser.add_argument("--size", default="640x480", metavar="WxH",
                         help="output size in pixels (default 640x480)")
-    parser.add_argument("--every", type=int, default=1, metavar="K",
+    parser.add_argument("--every", type=arg_type(int_in, "--every", 1), default=1, metavar="K",
                         help="render every K-th frame (playback fps divided by K)")
     parser.add_argument("--supersample", type=int, default=2, choices=(1, 2, 3, 4),
                         help="anti-aliasing factor (default 2)")
@@ -44,24 +50,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hoflow.errors import InputError
-    from hoflow.utils.io import check_writable
+    from hoflow.utils.io import check_output_file
     from hoflow.viz.scene import build_scene, load_sequences
     from hoflow.viz.video import _parse_size, parse_camera, render_video
 
-    out = check_writable(args.out, args.force)
+    out = check_output_file(args.out, args.force)
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise InputError("--out", None, "a .mp4 or .gif file name", got=str(out))
     parse_camera(args.camera)
     _parse_size(args.size)
-    if args.every < 1:
-        raise InputError("--every", None, "a positive integer", got=args.every)
-    seq = load_sequences(args.motion)[0]
-    scene = build_scene(seq, hand=args.hand, mano_dir=args.mano_dir, up_axis=args.up)
+    with stage("loading the motion file"):
+        seq = load_sequences(args.motion)[0]
+    n = seq.num_frames
+    if args.every > n:
+        raise InputError("--every", None, f"at most the motion's {n} frames", got=args.every)
+    fps = args.fps or seq.fps / args.every
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise InputError("--every", None, f"a playback rate of {MIN_FPS:g}..{MAX_FPS:g} fps "
+                         f"(the motion's {seq.fps:g} fps / --every), or pass --fps",
+                         got=f"{fps:.3g} fps")
+    with stage("posing the hands"):
+        scene = build_scene(seq, hand=args.hand, mano_dir=args.mano_dir, up_axis=args.up)
     frames = range(0, scene.num_frames, args.every)
-    fps = (args.fps or scene.fps / args.every)
     t0 = time.perf_counter()
-    path = render_video(scene, out, force=args.force, camera=args.camera, fps=fps,
-                        size=args.size, frames=frames, supersample=args.supersample)
+    with stage("rendering"):
+        path = render_video(scene, out, force=args.force, camera=args.camera, fps=fps,
+                            size=args.size, frames=frames, supersample=args.supersample)
     dt = time.perf_counter() - t0
     print(f"wrote {path} ({len(frames)} frames, {dt:.1f} s, {1000 * dt / len(frames):.0f} "
           f"ms/frame)")

@@ -37,26 +37,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hoflow.errors import InputError
+
     if args.stage is None:
         print("usage: hoflow train {vae,flow} ...  (see hoflow train --help)")
         return 2
     over = parse_overrides(args.set)
+    train = train_config(args).validate()   # every option checked before data or models load
     if args.stage == "vae":
         from hoflow.training.vae import train_vae
 
-        t = train_vae(args.data, args.out, args.preset, train=train_config(args),
+        t = train_vae(args.data, args.out, args.preset, train=train,
                       hand=args.hand, mano_dir=args.mano_dir, init=args.init,
                       resume=args.resume, force=args.force, augment=args.augment,
                       overrides=over, progress=not args.no_progress)
     else:
-        from hoflow.errors import InputError
         from hoflow.training.flow import train_flow
 
         if args.vae is None and args.variant != "pose":
             raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
         if args.variant != "mar":
             over["variant"] = args.variant
-        t = train_flow(args.data, args.vae, args.out, args.preset, train=train_config(args),
+        t = train_flow(args.data, args.vae, args.out, args.preset, train=train,
                        init=args.init, resume=args.resume, force=args.force, overrides=over,
                        progress=not args.no_progress)
     if t.dist.is_main:

@@ -6,6 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
+from hoflow.errors import stage
+from hoflow.utils.checks import arg_type, float_in
+
 EXAMPLES = """The page is a single file (three.js inlined): open it from disk in any browser, no
 server or network needed. Several motion files become switchable samples (a selector, or
 "side by side"). Hand vertices within --contact-threshold of the object are drawn red.
@@ -27,7 +30,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="hand model that turns the MANO parameters into meshes")
     parser.add_argument("--mano-dir", default=None,
                         help="folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (for --hand mano)")
-    parser.add_argument("--contact-threshold", type=float, default=0.0045, metavar="M",
+    parser.add_argument("--contact-threshold", type=arg_type(float_in, "--contact-threshold", 0.0),
+                        default=0.0045, metavar="M",
                         help="contact distance in metres for the red highlighting (0.0045)")
     parser.add_argument("--up", choices=("x", "y", "z"), default=None,
                         help="up axis (default: the motion file's metadata, else z)")
@@ -37,17 +41,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hoflow.errors import InputError
-    from hoflow.utils.io import check_writable
-    from hoflow.viz.html import write_viewer
+    from hoflow.utils.io import check_output_file
+    from hoflow.viz.scene import load_sequences
 
     out = Path(args.out)
     if out.suffix.lower() not in (".html", ".htm"):
         raise InputError("--out", None, "a .html file name", got=str(out))
-    check_writable(out, args.force)  # fail before the (slower) posing and contact work
+    check_output_file(out, args.force)  # fail before the (slower) posing and contact work
+    if args.title is not None and len(args.title) != len(args.motions):
+        raise InputError("--title", None, f"one per motion file ({len(args.motions)})",
+                         got=len(args.title))
     t0 = time.perf_counter()
-    path = write_viewer(args.motions, out, force=args.force, hand=args.hand,
-                        titles=args.title, mano_dir=args.mano_dir,
-                        contact_threshold=args.contact_threshold, up_axis=args.up)
+    with stage("loading motion files"):
+        seqs = load_sequences(args.motions)
+    with stage("building the viewer page"):
+        from hoflow.viz.html import write_viewer
+        path = write_viewer(seqs, out, force=args.force, hand=args.hand,
+                            titles=args.title, mano_dir=args.mano_dir,
+                            contact_threshold=args.contact_threshold, up_axis=args.up)
     size = path.stat().st_size / 1e6
     print(f"wrote {path} ({len(args.motions)} sample{'s' * (len(args.motions) > 1)}, "
           f"{size:.2f} MB, {time.perf_counter() - t0:.1f} s); open {path.resolve().as_uri()}")

@@ -52,15 +52,36 @@ def describe_motion(path: str | Path) -> str:
 
 
 def motion_line(path: Path) -> str:
-    """One line per motion file for folder listings."""
+    """One line per motion file for folder listings (``PATH: INVALID: why`` for a bad one)."""
     from hoflow.data.sequence import Sequence
 
     try:
         s = Sequence.load(path)
     except InputError as e:
         return f"{path}: INVALID: {e}"
+    except Exception as e:  # a listing names every bad file instead of stopping at the first
+        return f"{path}: INVALID: unreadable ({type(e).__name__}: {str(e)[:200]})"
     return (f"{path}: {s.num_frames} frames @ {s.fps:g} fps, {s.object.name}, "
             f"hands {'+'.join(s.hands) or 'none'}, {s.text!r}")
+
+
+def inspect_folder(p: Path, limit: int = 50) -> tuple[list[str], list[Path]]:
+    """(one line per motion file of folder ``p``, the invalid ones) for the first ``limit``
+    files; a last line says how many more there are."""
+    files = sorted(f for f in p.rglob("*.npz") if not f.name.startswith("."))
+    if not files:
+        raise InputError(p, None, "hoflow motion files (*.npz) or a store (store.json)",
+                         got="none found")
+    lines, bad = [], []
+    for f in files[:limit]:
+        line = motion_line(f)
+        lines.append(line)
+        if line.startswith(f"{f}: INVALID:"):
+            bad.append(f)
+    if len(files) > limit:
+        lines.append(f"... and {len(files) - limit} more ({len(files)} motion files; "
+                     f"--limit {len(files)} checks them all)")
+    return lines, bad
 
 
 def describe_store(path: str | Path) -> str:
@@ -81,14 +102,7 @@ def describe(path: str | Path, limit: int = 50) -> str:
     if p.is_file():
         return describe_motion(p)
     if p.is_dir():
-        files = sorted(p.rglob("*.npz"))
-        if not files:
-            raise InputError(p, None, "hoflow motion files (*.npz) or a store (store.json)",
-                             got="none found")
-        out = [motion_line(f) for f in files[:limit]]
-        if len(files) > limit:
-            out.append(f"... and {len(files) - limit} more ({len(files)} motion files)")
-        return "\n".join(out)
+        return "\n".join(inspect_folder(p, limit)[0])
     raise InputError(p, None, "a motion file, a folder of motion files, or a store folder",
                      got="no such file or folder")
 
@@ -100,5 +114,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    print(describe(args.path, limit=args.limit))
+    """Print the summary; a folder with an invalid motion file is an error naming them all."""
+    if args.limit < 1:
+        raise InputError("--limit", None, "at least 1", got=args.limit)
+    p = Path(args.path).expanduser()
+    if not (p.is_dir() and not (p / "store.json").is_file()):
+        print(describe(p, limit=args.limit))
+        return 0
+    lines, bad = inspect_folder(p, args.limit)
+    print("\n".join(lines), flush=True)
+    if bad:
+        checked = sum(not ln.startswith("... and ") for ln in lines)
+        names = ", ".join(str(f.relative_to(p)) for f in bad[:5]) + (
+            f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        raise InputError(p, None, "valid hoflow motion files",
+                         got=f"{len(bad)} of {checked} checked are invalid: {names}")
     return 0

@@ -29,7 +29,7 @@ import hashlib
 import importlib
 import itertools
 import json
-import multiprocessing as mp
+import math
 import os
 import shutil
 import sys
@@ -237,13 +237,11 @@ def _star_convert(load, pair, bps: bool = False):
 
 
 def _parallel(fn, todo: list, workers: int) -> Iterator:
-    pool = mp.get_context("spawn").Pool(workers)
-    try:
+    from hoflow.utils.pool import spawn_pool   # workers leave Ctrl-C to this process
+
+    with spawn_pool(workers) as pool:
         # small chunks for small jobs (every worker busy), up to 8 items to cut IPC overhead
         yield from pool.imap(fn, todo, chunksize=max(1, min(8, len(todo) // (4 * workers))))
-    finally:
-        pool.terminate()
-        pool.join()
 
 
 def _loader_opts(opts: list[str]) -> dict:
@@ -268,6 +266,49 @@ def _check_root(args) -> None:
                          "manifest.json", got="no .npz files")
 
 
+def _check_args(args) -> None:
+    """Option ranges (before anything is read): a bad value must not give a silently odd
+    store (``--held-out-objects 1.5``) or fail hours later in training (``--frames 0``)."""
+    if args.frames is not None and (args.frames < 4 or args.frames % 4):
+        raise InputError("--frames", None, "a positive multiple of 4 (the VAE halves time "
+                         "twice)", got=args.frames)
+    h = args.held_out_objects
+    if not (math.isfinite(h) and 0 <= h < 1):
+        raise InputError("--held-out-objects", None, "a fraction in [0, 1) of the objects",
+                         got=h)
+    for opt, value, lo in (("--shard-size", args.shard_size, 1), ("--workers", args.workers, 0),
+                           ("--limit", args.limit, 1)):
+        if value is not None and value < lo:
+            raise InputError(opt, None, f"at least {lo}", got=value)
+    hands = args.hands.split(",")
+    if not hands or any(x not in ("right", "left") for x in hands) or len(set(hands)) < len(hands):
+        raise InputError("--hands", None, "'right', 'left' or 'right,left'", got=repr(args.hands))
+
+
+def _check_splits(args) -> list[str]:
+    """The ``--splits`` names, each one the source can produce (see the module docstring)."""
+    splits = args.splits.split(",")
+    if args.dataset == "synthetic":
+        root = Path(args.root)
+        known = {"train", "test"} | {d.name for d in root.iterdir()
+                                     if d.is_dir() and not d.name.startswith(".")}
+        man = root / "manifest.json"
+        if man.is_file():
+            with contextlib.suppress(ValueError, OSError, AttributeError, TypeError):
+                data = json.loads(man.read_text(encoding="utf-8"))
+                entries = data.get("sequences", []) if isinstance(data, dict) else data
+                known |= {str(e["split"]) for e in entries
+                          if isinstance(e, dict) and e.get("split") is not None}
+    else:
+        from hoflow.data.splits import SPLITS
+        known = set(SPLITS)
+    bad = [x for x in splits if x not in known]
+    if not splits or bad or len(set(splits)) < len(splits):
+        raise InputError("--splits", None, "distinct comma-separated names among "
+                         f"{', '.join(sorted(known))}", got=repr(args.splits))
+    return splits
+
+
 # ---------------------------------------------------------------------------------- run
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
@@ -275,10 +316,11 @@ def run(args: argparse.Namespace) -> int:
     from hoflow import __version__
     from hoflow.data.store import StoreWriter
 
+    _check_args(args)
     _check_root(args)
     args.root = str(Path(args.root).expanduser().resolve())
     frames = args.frames or _default_frames(args.dataset)
-    splits = [s for s in args.splits.split(",") if s]
+    splits = _check_splits(args)
     out = Path(args.out)
     if args.resume and (out / "store.json").is_file():
         from hoflow.data.store import read_info

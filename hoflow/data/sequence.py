@@ -337,38 +337,10 @@ class Sequence:
 
     @classmethod
     def from_arrays(cls, z, source: str = "motion file") -> "Sequence":
-        """Inverse of :meth:`to_arrays` (``z``: a mapping such as an open NpzFile)."""
-        keys = set(z.keys())
-
-        def get(k):
-            if k not in keys:
-                raise InputError(source, k, "this key (a hoflow motion file)", got="missing")
-            return z[k]
-
-        ver = int(get("format_version"))
-        if ver > FORMAT_VERSION:
-            raise InputError(source, "format_version", f"<= {FORMAT_VERSION}", got=f"{ver} "
-                             "(written by a newer hoflow; upgrade hoflow to read it)")
-        if ver < 1:
-            raise InputError(source, "format_version", "1", got=ver)
-        try:
-            meta = json.loads(str(get("metadata")))
-        except json.JSONDecodeError as e:
-            raise InputError(source, "metadata", "a JSON object", got=str(e))
-        hands = {}
-        for s in [str(x) for x in get("hands")]:
-            hands[s] = HandParams(
-                global_orient=get(f"{s}_global_orient"), hand_pose=get(f"{s}_hand_pose"),
-                transl=get(f"{s}_transl"), betas=get(f"{s}_betas"),
-                flat_hand_mean=bool(get(f"{s}_flat_hand_mean")),
-                pca_expanded=bool(get(f"{s}_pca_expanded")),
-                hand_model=str(get(f"{s}_hand_model")),
-                rest_wrist=z[f"{s}_rest_wrist"] if f"{s}_rest_wrist" in keys else None,
-                contact=z[f"{s}_contact"] if f"{s}_contact" in keys else None)
-        obj = ObjectInfo(str(get("object_name")), get("object_vertices"), get("object_faces"),
-                         get("object_points"))
-        return cls(fps=float(get("fps")), text=str(get("text")), object=obj,
-                   object_pose=get("object_pose"), hands=hands, metadata=meta)
+        """Inverse of :meth:`to_arrays` (``z``: a mapping such as an open NpzFile); a malformed
+        field gives one :class:`InputError` naming the file and the field."""
+        from hoflow.data.motion_file import sequence_from_arrays
+        return sequence_from_arrays(z, source)
 
     def save(self, path: str | os.PathLike, force: bool = False) -> Path:
         """Write the motion file atomically; refuse to overwrite unless ``force``."""
@@ -387,23 +359,10 @@ class Sequence:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Sequence":
-        """Read a motion file (never unpickles: ``allow_pickle=False``)."""
-        p = Path(path)
-        if not p.is_file():
-            raise InputError(p, None, "an existing hoflow motion file (.npz)", got="no such file")
-        import zipfile
-        if not zipfile.is_zipfile(p):
-            raise InputError(p, None, "a hoflow motion file (.npz, a zip archive)",
-                             got="not a zip archive")
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                return cls.from_arrays(z, source=str(p))
-        except InputError:
-            raise
-        except ValueError as e:  # object arrays need pickle: refuse them
-            raise InputError(p, None, "a hoflow motion file without pickled objects", got=str(e))
-        except (OSError, EOFError) as e:
-            raise InputError(p, None, "a readable .npz motion file", got=str(e))
+        """Read a motion file (never unpickles: ``allow_pickle=False``); a missing, damaged or
+        malformed file gives one :class:`InputError` naming it."""
+        from hoflow.data.motion_file import load_motion_file
+        return load_motion_file(path)
 
 
 def save_motion(seq: Sequence, path: str | os.PathLike, force: bool = False) -> Path:

@@ -22,8 +22,8 @@ Sign methods (``sign=``):
 threshold of the surface. With ``band=b``, points that are provably outside and farther than
 ``b`` get a *lower bound* of their distance (>= b), closest point NaN and face -1. The bound comes
 from the vertex KD-tree: ``d_true >= d_nearest_vertex - longest_edge``; for large queries
-(>= 20k points) from a coarse grid of exact signed distances built once per mesh
-(``d_true >= s_cell_centre - half_cell_diagonal``).
+(>= 20k points) from a coarse grid of distance bounds built once per mesh (exact near the
+surface, a distance transform farther out; ``d_true >= b_cell_centre - half_cell_diagonal``).
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ _EXACT_WN_BAND = 0.001
 _GRID_MIN_QUERY = 20000
 _GRID_RES = 48
 _GRID_MARGIN = 0.03
+_GRID_EXACT_WITHIN = 0.02  # m: outside cells nearer than this get exact distances
 
 
 def check_mesh(vertices, faces, source: str = "mesh", name: str = "mesh") -> tuple[np.ndarray,
@@ -232,20 +233,29 @@ class MeshSDF:
 
 
     # -- culling grid for large banded queries -------------------------------------------------
+    def _build_grid(self):
+        """(lo (3,), cell size h, dims (3,), (D0,D1,D2) distance bounds at cell centres: exact
+        at outside centres within _GRID_EXACT_WITHIN of the surface, a distance-transform
+        lower bound farther out, negative inside; :func:`hoflow.geometry.lattice.
+        signed_lattice`). Exact distances and winding numbers at all 110k centres took 7 s
+        on a 327k-face mesh, far centres being the slowest queries; this ~1 s."""
+        from hoflow.geometry.lattice import signed_lattice
+
+        lo = self.bbox[0] - _GRID_MARGIN
+        size = self.bbox[1] - self.bbox[0] + 2 * _GRID_MARGIN
+        h = max(float(size.max()) / _GRID_RES, 1e-4)
+        dims = np.maximum(np.ceil(size / h).astype(int), 1)
+        values = signed_lattice(self, lo + 0.5 * h, h, dims, exact_within=_GRID_EXACT_WITHIN,
+                                exact_inside=False)
+        return lo, h, dims, values
+
     def _grid_cull(self, flat: np.ndarray, band: float) -> tuple[np.ndarray, np.ndarray]:
-        """(far mask, distance lower bound) from a coarse grid of exact signed distances at
-        cell centres: the SDF is 1-Lipschitz, so every point of a cell whose centre value s
-        has s - h*sqrt(3)/2 > band is outside and farther than the band. Built once (lazily)."""
+        """(far mask, distance lower bound) from a coarse grid of distance lower bounds at
+        cell centres (negative at inside ones): the SDF is 1-Lipschitz, so every point of a
+        cell whose centre bound s has s - h*sqrt(3)/2 > band is outside and farther than the
+        band. Built once (lazily) by :meth:`_build_grid`."""
         if self._grid is None:
-            lo = self.bbox[0] - _GRID_MARGIN
-            size = self.bbox[1] - self.bbox[0] + 2 * _GRID_MARGIN
-            h = max(float(size.max()) / _GRID_RES, 1e-4)
-            dims = np.maximum(np.ceil(size / h).astype(int), 1)
-            axes = [lo[i] + (np.arange(dims[i]) + 0.5) * h for i in range(3)]
-            centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-            # fast sign is safe here: it can only err within ~0.3 mm of the surface, where
-            # |s| < half a cell diagonal and the cell is never declared far anyway
-            self._grid = (lo, h, dims, self.signed_distance(centres, fast_sign=True).distance)
+            self._grid = self._build_grid()
         lo, h, dims, values = self._grid
         ijk = np.floor((flat - lo) / h).astype(np.int64)
         in_grid = ((ijk >= 0) & (ijk < dims)).all(axis=1)

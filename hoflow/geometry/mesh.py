@@ -130,6 +130,47 @@ def _check_obj_faces(path: Path) -> None:
                                      got=f"{n} vertex index(es)")
 
 
+def _looks_like_text(head: bytes) -> bool:
+    """No NUL bytes and (almost) no control characters other than whitespace."""
+    if b"\x00" in head:
+        return False
+    ctrl = sum(1 for b in head if b < 32 and b not in (9, 10, 12, 13))
+    return ctrl <= len(head) // 100
+
+
+def _sniff(path: Path, suffix: str) -> None:
+    """Refuse content that cannot be a ``suffix`` mesh before trimesh parses it: trimesh's
+    own errors for such files name its internals (a missing optional text-decoding module,
+    a 'model.gltf' it looked for) instead of the file's problem."""
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+
+    def bad(why: str) -> InputError:
+        return InputError(path, None, f"a readable {suffix} mesh", got=why)
+    if suffix == ".stl":
+        size = path.stat().st_size
+        if size >= 84 and 84 + 50 * int.from_bytes(head[80:84], "little") == size:
+            return                                             # binary STL
+        if _looks_like_text(head) and head.lstrip()[:5].lower() == b"solid":
+            return                                             # ASCII STL
+        raise bad("neither a binary STL (its size does not match the triangle count in its "
+                  "header) nor an ASCII STL (text starting with 'solid')")
+    if suffix == ".ply" and not head.startswith(b"ply"):
+        raise bad("no 'ply' header line")
+    if suffix == ".glb" and head[:4] != b"glTF":
+        raise bad("no binary glTF header ('glTF')")
+    if suffix in (".obj", ".off", ".gltf") and not _looks_like_text(head):
+        raise bad(f"binary data ({suffix} is a text format)")
+    if suffix == ".gltf":
+        import json
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8", errors="replace"))
+        except ValueError as e:
+            raise bad(f"text that is not glTF JSON ({e.msg} at line {e.lineno})") from None
+        if not isinstance(doc, dict) or "asset" not in doc:
+            raise bad("JSON without a glTF 'asset' object")
+
+
 def load_mesh(path, scale: float | None = None, merge_vertices: bool = True) -> Mesh:
     """Load a triangle mesh file; returns a :class:`Mesh` (unpacks as ``vertices, faces``).
 
@@ -143,7 +184,8 @@ def load_mesh(path, scale: float | None = None, merge_vertices: bool = True) -> 
         Mesh with ``vertices`` (V,3) float32 metres and ``faces`` (F,3) int64.
 
     Raises:
-        InputError: missing file, unsupported or unreadable format, no triangles,
+        InputError: missing file, unsupported or unreadable format (garbage of any supported
+            extension: one line naming the file and what is wrong with it), no triangles,
             faces with fewer than 3 vertices, NaN/inf vertices, bad ``scale``.
 
     Warns:
@@ -162,6 +204,7 @@ def load_mesh(path, scale: float | None = None, merge_vertices: bool = True) -> 
         raise InputError("--scale", None, "a positive finite number", got=scale)
     if path.stat().st_size == 0:
         raise InputError(path, None, f"a non-empty {suffix} mesh file", got="an empty file")
+    _sniff(path, suffix)
     if suffix == ".obj":
         _check_obj_faces(path)
 
@@ -170,8 +213,11 @@ def load_mesh(path, scale: float | None = None, merge_vertices: bool = True) -> 
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as err:  # trimesh raises many types for malformed files
-        msg = " ".join(str(err).split())[:160]
-        raise InputError(path, None, f"a readable {suffix} mesh", got=f"{type(err).__name__}: {msg}") from None
+        if isinstance(err, (ImportError, OSError)):  # its internals, not the file's problem
+            why = f"content trimesh cannot parse as {suffix}"
+        else:
+            why = f"{type(err).__name__}: {' '.join(str(err).split())[:160]}"
+        raise InputError(path, None, f"a readable {suffix} mesh", got=why) from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise InputError(path, None, "a triangle mesh", got=type(loaded).__name__)
 

@@ -5,22 +5,28 @@
 >>> hand = load_hand("mano", mano_dir="~/mano/models")  # official MANO_RIGHT.pkl / MANO_LEFT.pkl
 
 ``load_hand("auto")`` picks MANO when ``HOFLOW_MANO_DIR`` is set, else the built-in hand.
+:func:`find_mano_file` / :func:`check_mano_files` say whether the MANO files are there without
+importing torch (``hoflow generate`` checks them before it loads a model).
 """
 
 from __future__ import annotations
 
 import os
 
+from pathlib import Path
+
 from hoflow.errors import InputError
-from hoflow.hands.base import (JOINT_NAMES, KEYPOINT_ORDER, MANO_PARENTS, HandModel,
-                               HandOutput)
 
 __all__ = ["HandModel", "HandOutput", "MANO", "BuiltinHand", "load_hand", "JOINT_NAMES",
-           "KEYPOINT_ORDER", "MANO_PARENTS"]
+           "KEYPOINT_ORDER", "MANO_PARENTS", "find_mano_file", "check_mano_files"]
+_BASE = ("HandModel", "HandOutput", "JOINT_NAMES", "KEYPOINT_ORDER", "MANO_PARENTS")
 
 
 def __getattr__(name: str):
-    # Lazy: importing hoflow.hands must not require either implementation's data.
+    # Lazy: importing hoflow.hands must not import torch nor need either implementation's data.
+    if name in _BASE:
+        from hoflow.hands import base
+        return getattr(base, name)
     if name == "MANO":
         from hoflow.hands.mano import MANO
         return MANO
@@ -28,6 +34,35 @@ def __getattr__(name: str):
         from hoflow.hands.builtin import BuiltinHand
         return BuiltinHand
     raise AttributeError(name)
+
+
+def find_mano_file(directory, side: str = "right") -> Path:
+    """``MANO_RIGHT.pkl`` / ``MANO_LEFT.pkl`` (``.npz`` also accepted) in ``directory`` or its
+    ``models`` / ``mano`` subfolder (the layouts of the official zip and of ``smplx.create``).
+    Raises InputError listing where it looked."""
+    base = Path(directory).expanduser()
+    stem = f"MANO_{side.upper()}"
+    for d in (base, base / "models", base / "mano"):
+        for ext in (".pkl", ".npz"):
+            if (d / f"{stem}{ext}").is_file():
+                return d / f"{stem}{ext}"
+    where = "missing folder" if not base.is_dir() else "none of these exist"
+    raise InputError(base, "MANO model", f"{stem}.pkl in {base} (or {base}/models, "
+                     f"{base}/mano; .npz also accepted) from mano.is.tue.mpg.de", got=where)
+
+
+def check_mano_files(mano_dir: str | None = None, sides=("right",)) -> None:
+    """Raise InputError unless the MANO files of ``sides`` can be found (``mano_dir``, else
+    ``$HOFLOW_MANO_DIR``): the cheap check ``--hand mano`` runs before any model loads."""
+    mano_dir = mano_dir or os.environ.get("HOFLOW_MANO_DIR")
+    if not mano_dir:
+        raise InputError("--hand mano", "mano_dir", _MANO_HINT)
+    for side in sides:
+        find_mano_file(mano_dir, side)
+
+
+_MANO_HINT = ("a folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (pass --mano-dir or set "
+              "HOFLOW_MANO_DIR; download from mano.is.tue.mpg.de)")
 
 
 def load_hand(kind: str = "builtin", side: str = "right", mano_dir: str | None = None,
@@ -52,9 +87,7 @@ def load_hand(kind: str = "builtin", side: str = "right", mano_dir: str | None =
     if kind == "mano":
         from hoflow.hands.mano import MANO
         if not mano_dir:
-            raise InputError("--hand mano", "mano_dir",
-                             "a folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (pass --mano-dir or "
-                             "set HOFLOW_MANO_DIR; download from mano.is.tue.mpg.de)")
+            raise InputError("--hand mano", "mano_dir", _MANO_HINT)
         # hoflow's pose convention is absolute w.r.t. the flat hand (see hands/base.py), so
         # MANO defaults to flat_hand_mean=True here (smplx's own default is False).
         kwargs.setdefault("flat_hand_mean", True)

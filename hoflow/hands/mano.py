@@ -221,16 +221,8 @@ class MANO(HandModel):
         official zip and of ``smplx.create``)."""
         if side not in ("right", "left"):
             raise InputError("MANO.from_dir", "side", "'right' or 'left'", got=repr(side))
-        base = Path(directory).expanduser()
-        stem = f"MANO_{side.upper()}"
-        candidates = [d / f"{stem}{ext}" for d in (base, base / "models", base / "mano")
-                      for ext in (".pkl", ".npz")]
-        for cand in candidates:
-            if cand.is_file():
-                return cls.from_pickle(cand, side=side, **kwargs)
-        where = "missing folder" if not base.is_dir() else "none of these exist"
-        raise InputError(base, "MANO model", f"{stem}.pkl in {base} (or {base}/models, "
-                         f"{base}/mano; .npz also accepted) from mano.is.tue.mpg.de", got=where)
+        from hoflow.hands import find_mano_file
+        return cls.from_pickle(find_mano_file(directory, side), side=side, **kwargs)
 
     # -------------------------------------------------------------------------- forward
     def absolute_hand_pose(self, hand_pose: Tensor) -> Tensor:

@@ -18,6 +18,7 @@ vertex penetrates" alone is *not* enough: a thin object part can poke between ha
 from __future__ import annotations
 
 import os
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -26,13 +27,18 @@ import numpy as np
 
 from hoflow.errors import InputError
 from hoflow.geometry.distance import MeshSDF, check_mesh, to_object_frame
+from hoflow.geometry.repair import MeshRepairWarning, RepairedMesh, repair_mesh
+from hoflow.metrics.decimate import decimate_mesh
 from hoflow.metrics.protocols import Protocol, get_protocol
 from hoflow.metrics.volume import ObjectVolume, ShellVoxelizer, require_watertight_hand
 
 __all__ = ["FrameMetrics", "ObjectEvaluator", "frame_metrics", "frame_metrics_posed",
            "decimate_mesh", "reduce_hand", "object_displacement", "moving_frames", "phy",
-           "ivu", "mesh_area_cm2", "evaluation_frames"]
+           "ivu", "mesh_area_cm2", "evaluation_frames", "iv_method", "IV_METHODS",
+           "APPROXIMATE_METHODS"]
 
+IV_METHODS = ("boolean", "proxy", "voxel", "shell", "mixed", "none")
+APPROXIMATE_METHODS = frozenset({"proxy", "voxel"})
 _SEPARATION_BAND_CAP = 0.02  # m; larger hand edges just mean fewer frames skip the boolean
 _VOLUME_THREADS = 4          # at most; capped by os.cpu_count()
 
@@ -56,65 +62,15 @@ class FrameMetrics:
         return len(self.penetrating)
 
 
-def _oriented_manifold(faces: np.ndarray) -> bool:
-    """Each undirected edge in at most 2 faces, each directed edge at most once."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    if len(np.unique(e, axis=0)) != len(e):
-        return False
-    _, counts = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
-    return bool((counts <= 2).all())
-
-
-def _cluster_decimate(v: np.ndarray, f: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex clustering on a cubic grid: the finest cell size giving <= ``target`` faces
-    (bisection). Robust on any triangle soup."""
-    def at(cell: float):
-        key = np.floor(v / cell).astype(np.int64)
-        _, inv = np.unique(key, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        cnt = np.bincount(inv)
-        nv = np.stack([np.bincount(inv, weights=v[:, k]) / cnt for k in range(3)], axis=1)
-        g = inv[f]
-        g = g[(g[:, 0] != g[:, 1]) & (g[:, 1] != g[:, 2]) & (g[:, 0] != g[:, 2])]
-        g = np.unique(g, axis=0)
-        return nv, g
-    lo, hi = 1e-5, float(np.ptp(v, axis=0).max())
-    best = at(hi)
-    for _ in range(20):
-        mid = np.sqrt(lo * hi)
-        nv, g = at(mid)
-        if len(g) <= target:
-            hi, best = mid, (nv, g)
-        else:
-            lo = mid
-    return best
-
-
-def decimate_mesh(vertices, faces, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Reduce a mesh to about ``target_faces`` triangles: ``igl.decimate`` (shortest edge
-    collapse, midpoint placement) on oriented manifold meshes, vertex clustering otherwise
-    (igl.decimate can run for minutes or exhaust memory on triangle soups); then trimesh fixes
-    winding/normals. Unchanged if already small enough."""
-    import trimesh
-
-    v, f = check_mesh(vertices, faces, "object")
-    if len(f) <= target_faces:
-        return v, f
-    u = g = None
-    if _oriented_manifold(f):
-        try:
-            out = igl.decimate(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
-                               int(target_faces))
-            u, g = np.asarray(out[0], dtype=np.float64), np.asarray(out[1], dtype=np.int64)
-        except Exception:  # noqa: BLE001 - fall through to clustering
-            u = g = None
-    if g is None or len(g) == 0 or len(g) > target_faces:
-        u, g = _cluster_decimate(v, f, target_faces)
-    if len(g) == 0:
-        return v, f
-    m = trimesh.Trimesh(u, g, process=True)
-    m.fix_normals()
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+def iv_method(methods) -> str:
+    """One name for the IV methods of many frames: the single method of the frames that
+    computed a volume ('boolean', 'proxy', 'voxel', 'shell'), 'mixed' if several, 'none' if
+    no frame needed one (every frame provably separated or, latenthoi, none penetrating:
+    IV is 0 without a volume computation)."""
+    used = {m for m in methods if m not in ("skipped", "none")}
+    if not used:
+        return "none"
+    return used.pop() if len(used) == 1 else "mixed"
 
 
 def mesh_area_cm2(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -153,12 +109,27 @@ class ObjectEvaluator:
         protocol: 'exact' | 'latenthoi' | a Protocol.
         contact_threshold: metres; None = the protocol's (4.5 mm exact, 5 mm latenthoi).
         volume_method: exact protocol only: 'auto' | 'boolean' | 'voxel'.
+        repair: repair the mesh first (:func:`hoflow.geometry.repair.repair_mesh`: merge
+            duplicate vertices, drop degenerate / duplicate faces, fix winding, unite
+            overlapping closed bodies); what was done is in :attr:`mesh_repairs`. A mesh that
+            is not a closed solid afterwards warns (:class:`MeshRepairWarning`) and sets
+            :attr:`approximate_mesh` (as does ``repair=False``: the mesh is not checked).
+        name: the object's name in that warning.
     """
 
     def __init__(self, vertices, faces, protocol: "str | Protocol" = "exact",
-                 contact_threshold: float | None = None, volume_method: str = "auto"):
+                 contact_threshold: float | None = None, volume_method: str = "auto",
+                 repair: bool = True, name: str = "object"):
         self.protocol = get_protocol(protocol)
         v, f = check_mesh(vertices, faces, "frame_metrics", "object")
+        if repair:
+            self.repair = repair_mesh(v, f, name)
+            note = self.repair.warning(name)
+            if note:
+                warnings.warn(note, MeshRepairWarning, stacklevel=2)
+        else:   # taken as given: not known to be a closed solid, so flagged approximate
+            self.repair = RepairedMesh(v, f, problems=["not checked (repair=False)"])
+        v, f = self.repair.vertices, self.repair.faces
         if self.protocol.decimate_faces:
             v, f = decimate_mesh(v, f, self.protocol.decimate_faces)
         self.vertices, self.faces = v, f
@@ -183,6 +154,17 @@ class ObjectEvaluator:
             used = np.unique(f)
             _, first = np.unique(lab[used], return_index=True)
             self._body_reps = v[used[first]]
+
+    @property
+    def mesh_repairs(self) -> list[str]:
+        """What :func:`repair_mesh` changed (one sentence each; empty if nothing)."""
+        return list(self.repair.repairs)
+
+    @property
+    def approximate_mesh(self) -> bool:
+        """True when the mesh is not a closed solid after repair (or was not checked):
+        inside/outside, IV and depth are then approximate whatever volume method runs."""
+        return not self.repair.complete
 
     # -- per frame ---------------------------------------------------------------------------
     def evaluate(self, hand_vertices, hand_faces, poses=None, show_progress: bool = False
@@ -252,13 +234,16 @@ class ObjectEvaluator:
             bar = tqdm(total=len(todo), desc="volume", leave=False)
         # manifold3d releases the GIL: booleans of different frames run in parallel threads
         workers = min(_VOLUME_THREADS, os.cpu_count() or 1) if exact_vol and len(todo) > 1 else 1
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        pool = ThreadPoolExecutor(max_workers=workers)
+        try:
             for i, (v, how) in zip(todo, pool.map(one, todo)):
                 vol[i], methods[i] = v, how
                 if bar is not None:
                     bar.update()
-        if bar is not None:
-            bar.close()
+        finally:  # on Ctrl-C / SIGTERM drop the queued frames instead of computing them all
+            pool.shutdown(wait=True, cancel_futures=True)
+            if bar is not None:
+                bar.close()
         return FrameMetrics(volume_cm3=vol * 1e6, depth_cm=depth_cm, contact_ratio=contact,
                             penetrating=penetrating, protocol=p.name,
                             contact_threshold=self.contact_threshold, volume_method=methods)
@@ -342,12 +327,16 @@ def reduce_hand(fm: FrameMetrics, protocol: "str | Protocol" = "exact") -> dict[
 
 
 def object_displacement(object_vertices, poses) -> np.ndarray:
-    """(N,) mean object-vertex displacement (m) between consecutive frames; entry 0 is 0."""
+    """(N,) mean object-vertex displacement (m) between consecutive frames; entry 0 is 0.
+    Frame by frame, (R_i - R_{i-1}) v + (t_i - t_{i-1}): memory O(M), not O(N M) (a
+    327,680-face object over 160 frames needed 1.2 GB and 8 s as one einsum)."""
     ov = np.asarray(object_vertices, dtype=np.float64)
     T = np.asarray(poses, dtype=np.float64)
-    world = np.einsum("nij,mj->nmi", T[:, :3, :3], ov) + T[:, None, :3, 3]
     out = np.zeros(len(T))
-    out[1:] = np.linalg.norm(np.diff(world, axis=0), axis=-1).mean(axis=1)
+    for i in range(1, len(T)):
+        dR, dt = T[i, :3, :3] - T[i - 1, :3, :3], T[i, :3, 3] - T[i - 1, :3, 3]
+        if dR.any() or dt.any():
+            out[i] = np.linalg.norm(ov @ dR.T + dt, axis=1).mean()
     return out
 
 

@@ -8,12 +8,17 @@ hands present); IVU (cm, pooled formula); Phy (fraction); Phy_moving (exact prot
 Hand vertices come from ``HandModel`` forward passes on the sequence's MANO parameters; the
 exact protocol uses ``hand.sealed_faces()``, latenthoi the plain ``hand.faces`` (as the
 reference). Objects are posed by ``object_pose`` (world-from-object); metric structures are
-built once per distinct object mesh and reused across sequences.
+built once per distinct object mesh (after :func:`hoflow.geometry.repair.repair_mesh`) and
+reused across sequences. How far to trust the numbers, per row: ``IV_method`` ('boolean' exact,
+'proxy' / 'voxel' approximate, 'shell' the latenthoi reference, 'mixed', 'none' = no frame
+needed a volume), ``approximate`` (True when IV came from proxy/voxel or the mesh stayed open
+after repair, so inside/outside is approximate too) and ``mesh_repairs`` (what was repaired).
 
 Per dataset (``metadata['dataset']``, else 'all'): the mean of each per-sequence metric
 (latenthoi: sequences whose object never moves have NaN Phy and are dropped from every mean,
 as the reference does; exact: NaN values are skipped per metric), IVU pooled again from the
-dataset means, and SD/OD over the dataset's prompt groups (prompt = object name + text).
+dataset means, SD/OD over the dataset's prompt groups (prompt = object name + text),
+``num_approximate`` (sequences flagged approximate) and ``IV_methods`` (count per method).
 """
 
 from __future__ import annotations
@@ -26,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from hoflow.errors import InputError
-from hoflow.metrics.contact import (ObjectEvaluator, evaluation_frames, ivu, mesh_area_cm2,
-                                    moving_frames, object_displacement, phy, reduce_hand)
+from hoflow.metrics.contact import (APPROXIMATE_METHODS, ObjectEvaluator, evaluation_frames,
+                                    iv_method, ivu, mesh_area_cm2, moving_frames,
+                                    object_displacement, phy, reduce_hand)
 from hoflow.metrics.diversity import diversity_by_prompt
 from hoflow.metrics.protocols import get_protocol
 
@@ -77,21 +83,27 @@ class SequenceEvaluator:
     Args:
         hands: {'right': HandModel, 'left': HandModel} (sides the data may use).
         protocol: 'exact' | 'latenthoi'.  contact_threshold: metres or None (protocol's).
+        show_progress: a per-frame volume progress bar (tqdm) for each hand of a sequence:
+            large objects take seconds per sequence.
     """
 
-    def __init__(self, hands, protocol: str = "exact", contact_threshold: float | None = None):
+    def __init__(self, hands, protocol: str = "exact", contact_threshold: float | None = None,
+                 show_progress: bool = False):
         # a dict side -> HandModel, or a callable side -> HandModel (loaded on first use)
         self._hand_factory = hands if callable(hands) else None
         self.hands = {} if callable(hands) else dict(hands)
         self.protocol = get_protocol(protocol)
         self.contact_threshold = contact_threshold
+        self.show_progress = show_progress
         self._objects: dict[str, ObjectEvaluator] = {}
 
     def _object(self, seq) -> ObjectEvaluator:
         v, f = np.ascontiguousarray(seq.object.vertices), np.ascontiguousarray(seq.object.faces)
         key = hashlib.sha1(v.tobytes() + f.tobytes()).hexdigest()
-        if key not in self._objects:
-            self._objects[key] = ObjectEvaluator(v, f, self.protocol, self.contact_threshold)
+        if key not in self._objects:   # repaired once per distinct mesh (warns if it stays open)
+            name = getattr(seq.object, "name", None) or "object"
+            self._objects[key] = ObjectEvaluator(v, f, self.protocol, self.contact_threshold,
+                                                 name=str(name))
         return self._objects[key]
 
     def hand_vertices(self, seq, side: str) -> np.ndarray:
@@ -119,13 +131,15 @@ class SequenceEvaluator:
         cr = {}
         per_hand = {}
         all_verts = []
+        methods: list[str] = []
         for side in seq.hands:
             verts = self.hand_vertices(seq, side)
             model = self.hands[side]
             all_verts.append(verts)
             faces_open = model.faces.cpu().numpy()
             faces = model.sealed_faces().cpu().numpy() if p.volume == "exact" else faces_open
-            fm = ev.evaluate(verts[idx], faces, poses)
+            fm = ev.evaluate(verts[idx], faces, poses, show_progress=self.show_progress)
+            methods += fm.volume_method
             red = reduce_hand(fm, p)
             # hand area barely changes with pose: mean over <= 16 evenly spaced frames
             area_frames = idx[np.unique(np.linspace(0, len(idx) - 1, 16).round().astype(int))]
@@ -150,6 +164,9 @@ class SequenceEvaluator:
             row["Phy"] = phy(cr_r, cr_l, None, rule=p.phy_rule)
             row["Phy_moving"] = (phy(cr_r, cr_l, moving_frames(disp, p, dt), rule=p.phy_rule)
                                  if dt else float("nan"))
+        row["IV_method"] = iv_method(methods)
+        row["approximate"] = bool(ev.approximate_mesh or APPROXIMATE_METHODS & set(methods))
+        row["mesh_repairs"] = ev.mesh_repairs
         both = np.concatenate(all_verts, axis=1) if all_verts else None
         return row, both
 
@@ -163,7 +180,7 @@ def _nanmean(vals) -> float:
 def _aggregate(rows: list[dict], groups: dict, protocol) -> dict:
     keep = [r for r in rows if not (protocol.drop_unmoving and math.isnan(r["Phy"]))]
     keys = sorted({k for r in rows for k in r if isinstance(r[k], (int, float))
-                   and k not in ("num_frames", "evaluated_frames")})
+                   and not isinstance(r[k], bool) and k not in ("num_frames", "evaluated_frames")})
     out = {k: _nanmean([r.get(k) for r in keep]) for k in keys}
     g = lambda k: out.get(k, 0.0) if not math.isnan(out.get(k, float("nan"))) else 0.0  # noqa
     out["IVU"] = ivu(g("IV_r"), g("IV_l"), g("CR_r"), g("CR_l"), g("M_r"), g("M_l"))
@@ -173,6 +190,9 @@ def _aggregate(rows: list[dict], groups: dict, protocol) -> dict:
     out["num_prompts_with_samples"] = div["num_prompts"]
     out["num_sequences"] = len(rows)
     out["num_dropped_unmoving"] = len(rows) - len(keep)
+    out["num_approximate"] = sum(bool(r.get("approximate")) for r in rows)
+    methods = [r["IV_method"] for r in rows if "IV_method" in r]
+    out["IV_methods"] = {m: methods.count(m) for m in sorted(set(methods))}
     return out
 
 
@@ -222,7 +242,13 @@ def format_table(report: dict) -> str:
     for name, d in report["datasets"].items():
         cells = [name, str(d["num_sequences"])] + [_fmt(d.get(c)) for c in TABLE_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + f"\n(protocol: {report['protocol']})"
+    text = "\n".join(lines) + f"\n(protocol: {report['protocol']})"
+    n_apx = sum(int(d.get("num_approximate", 0)) for d in report["datasets"].values())
+    if n_apx:
+        n = sum(int(d["num_sequences"]) for d in report["datasets"].values())
+        text += (f"\n(approximate: {n_apx} of {n} sequences: IV from a proxy/voxel fallback or "
+                 "an object mesh that is not a closed solid; see 'approximate' per sequence)")
+    return text
 
 
 def _json_safe(x):

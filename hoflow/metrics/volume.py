@@ -6,8 +6,10 @@
    Objects made of several closed, possibly overlapping bodies are united first. Real scanned
    or CAD objects are often triangle soups that manifold3d rejects; for those the boolean runs
    against a watertight **proxy** (:attr:`ObjectVolume.proxy`: marching cubes of the object's
-   winding-number SDF at :data:`PROXY_PITCH` = 2 mm, built once per object), reported as
-   method 'proxy' -- a close approximation, not exact.
+   winding-number SDF at :data:`PROXY_PITCH` = 2 mm, coarser for objects too large for a
+   4M-point lattice (:func:`proxy_pitch`), built once per object), reported as method
+   'proxy' -- a close approximation, not exact. manifold3d's rejection is detected whether it
+   returns a status (3.x) or raises (4.x) (:func:`hoflow.geometry.solid.to_manifold`).
 2. :meth:`ObjectVolume.filled_voxels` -- last fallback (or ``method='voxel'``): count the
    centres of a cubic lattice at ``pitch`` (default :data:`FILLED_VOXEL_PITCH` = 1 mm; centres
    at integer multiples of the pitch in the object frame) inside *both* meshes (generalised
@@ -31,9 +33,10 @@ import trimesh
 
 from hoflow.errors import InputError
 from hoflow.geometry.distance import MeshSDF, check_mesh, is_watertight
+from hoflow.geometry.solid import to_manifold
 
-__all__ = ["ObjectVolume", "latenthoi_shell_volume", "ShellVoxelizer", "require_watertight_hand",
-           "FILLED_VOXEL_PITCH", "PROXY_PITCH", "LATENTHOI_PITCH"]
+__all__ = ["ObjectVolume", "latenthoi_shell_volume", "ShellVoxelizer",
+           "require_watertight_hand", "proxy_pitch", "FILLED_VOXEL_PITCH", "PROXY_PITCH", "LATENTHOI_PITCH"]
 
 FILLED_VOXEL_PITCH = 0.001   # metres, fallback lattice spacing
 PROXY_PITCH = 0.002          # metres, lattice of the watertight proxy of non-manifold objects
@@ -43,16 +46,17 @@ _MAX_LATTICE_POINTS = 4_000_000
 
 
 def _manifold(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
-    mesh = m3.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-                   tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
-    man = m3.Manifold(mesh)
-    return man if man.status() == m3.Error.NoError else None
+    """A positive-volume manifold3d solid, or None when manifold3d rejects the mesh (by a
+    status in 3.x or by raising in 4.x; :func:`hoflow.geometry.solid.to_manifold`)."""
+    return to_manifold(vertices, faces)
 
 
 def _solid(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
     """The object as one manifold3d solid: the mesh itself, or, for several closed bodies that
     may overlap (e.g. a convex decomposition), the union of the bodies (manifold3d needs
-    non-self-intersecting input, and the union is what 'inside' means)."""
+    non-self-intersecting input, and the union is what 'inside' means). A body with negative
+    volume is a cavity of another (an inward-facing inner shell): then the whole mesh is the
+    solid as given."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     r = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
@@ -64,38 +68,51 @@ def _solid(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
     bodies = np.unique(face_lab)
     if len(bodies) == 1:
         return _manifold(vertices, faces)
-    parts = [_manifold(vertices, faces[face_lab == b]) for b in bodies]
+    parts = [to_manifold(vertices, faces[face_lab == b], allow_negative=True) for b in bodies]
     if any(p is None for p in parts):
         return None
+    if any(p.volume() < 0 for p in parts):
+        return _manifold(vertices, faces)
     return m3.Manifold.batch_boolean(parts, m3.OpType.Add)
+
+
+def proxy_pitch(bbox: np.ndarray, pitch: float | None = None) -> float:
+    """Lattice spacing (m) of the proxy of an object with (2,3) ``bbox``: :data:`PROXY_PITCH`,
+    coarsened for large objects so the lattice stays within :data:`_MAX_LATTICE_POINTS`."""
+    pitch = PROXY_PITCH if pitch is None else pitch
+    size = np.asarray(bbox[1], float) - np.asarray(bbox[0], float)
+    while np.prod(np.ceil(size / pitch + 4) + 1) > _MAX_LATTICE_POINTS:
+        pitch *= 1.25
+    return pitch
 
 
 def _level_set_proxy(sdf: MeshSDF, pitch: float) -> m3.Manifold | None:
     import igl
 
+    from hoflow.geometry.lattice import signed_lattice
+
     lo, hi = sdf.bbox[0] - 2 * pitch, sdf.bbox[1] + 2 * pitch
     dims = np.ceil((hi - lo) / pitch).astype(int) + 1
     if dims.prod() > _MAX_LATTICE_POINTS:
         return None
+    # exact values near the surface (where marching cubes interpolates), bounds elsewhere
+    values = signed_lattice(sdf, lo, pitch, dims)
+    if not (values < 0).any():
+        return None
     ax = [lo[i] + np.arange(dims[i]) * pitch for i in range(3)]
     zz, yy, xx = np.meshgrid(ax[2], ax[1], ax[0], indexing="ij")
     corners = np.stack([xx.ravel(), yy.ravel(), zz.ravel()], axis=1)  # x fastest (igl order)
-    # exact values near the surface (where marching cubes interpolates), bounds elsewhere
-    values = sdf.signed_distance(corners, band=2 * pitch, fast_sign=True).distance
-    if not (values < 0).any():
-        return None
-    v, f, _ = igl.marching_cubes(values, corners, int(dims[0]), int(dims[1]), int(dims[2]), 0.0)
+    v, f, _ = igl.marching_cubes(values.transpose(2, 1, 0).ravel(), corners, int(dims[0]),
+                                 int(dims[1]), int(dims[2]), 0.0)
     if len(f) == 0:
         return None
     if len(f) > _PROXY_MAX_FACES:  # keep per-frame booleans cheap; MC output is manifold
         out = igl.decimate(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
                            _PROXY_MAX_FACES)
-        if _manifold(out[0], out[1]) is not None:
+        if to_manifold(out[0], out[1], allow_negative=True) is not None:
             v, f = np.asarray(out[0]), np.asarray(out[1])
-    man = _manifold(v, f)
-    if man is not None and man.volume() < 0:  # marching-cubes winding is library-defined
-        man = _manifold(v, f[:, ::-1])
-    return man if man is not None and man.volume() > 0 else None
+    # marching-cubes winding is library-defined: take the orientation with positive volume
+    return _manifold(v, f) or _manifold(v, f[:, ::-1])
 
 
 def require_watertight_hand(hand_faces: np.ndarray, source: str = "frame_metrics") -> None:
@@ -121,6 +138,7 @@ class ObjectVolume:
         self.manifold = _solid(self.vertices, self.faces)
         self.allow_proxy = proxy
         self._proxy: m3.Manifold | None | bool = None   # False: tried and failed
+        self.proxy_pitch: float | None = None          # metres, once the proxy is built
 
     @property
     def proxy(self) -> m3.Manifold | None:
@@ -129,7 +147,8 @@ class ObjectVolume:
         :data:`PROXY_PITCH`. Surface error ~0.1 x pitch on smooth parts; parts thinner than
         about one pitch are lost or thickened. None if it cannot be built."""
         if self._proxy is None:
-            self._proxy = _level_set_proxy(self.sdf, PROXY_PITCH) or False
+            self.proxy_pitch = proxy_pitch(self.sdf.bbox)
+            self._proxy = _level_set_proxy(self.sdf, self.proxy_pitch) or False
         return self._proxy or None
 
     def boolean(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,

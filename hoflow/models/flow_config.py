@@ -57,11 +57,50 @@ class FlowConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FlowConfig":
-        """Inverse of :meth:`to_dict`; unknown keys are ignored, missing ones take defaults."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+    def from_dict(cls, d: dict, source: str = "checkpoint config") -> "FlowConfig":
+        """Inverse of :meth:`to_dict`: missing keys take defaults; unknown keys and wrong
+        types are an :class:`~hoflow.errors.InputError` (as for the VAE's config)."""
+        from hoflow.config import from_dict
 
+        return from_dict(cls, d, source).validate(source)
+
+    def validate(self, source: str = "FlowConfig") -> "FlowConfig":
+        """Check ranges and cross-field consistency; returns ``self`` or raises InputError."""
+        from hoflow.config import check_positive
+        from hoflow.errors import InputError
+        from hoflow.sampling.ode import SOLVERS
+
+        check_positive(self, source, ("token_dim", "num_tokens", "text_dim", "bps_dim",
+                                      "hidden", "heads", "mlp", "head_width", "time_embed",
+                                      "iterations", "ode_steps"))
+        check_positive(self, source, ("depth", "head_depth"), minimum=0)
+        for name in ("cond_drop", "dropout", "p_mask_token", "p_noise", "min_mask_ratio"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(source, name, "a probability in [0, 1]", got=getattr(self, name))
+        if self.p_mask_token + self.p_noise > 1.0:
+            raise InputError(source, "p_mask_token + p_noise", "at most 1",
+                             got=self.p_mask_token + self.p_noise)
+        if self.variant not in VARIANTS:
+            raise InputError(source, "variant", " or ".join(map(repr, VARIANTS)),
+                             got=repr(self.variant))
+        if self.text_encoder not in TEXT_DIMS:
+            raise InputError(source, "text_encoder", " or ".join(map(repr, TEXT_DIMS)),
+                             got=repr(self.text_encoder))
+        if self.text_dim != TEXT_DIMS[self.text_encoder]:
+            raise InputError(source, "text_dim", f"{TEXT_DIMS[self.text_encoder]} (the size "
+                             f"of the {self.text_encoder!r} text encoder)", got=self.text_dim)
+        if self.hidden % self.heads:
+            raise InputError(source, "hidden", f"a multiple of heads={self.heads}",
+                             got=self.hidden)
+        if self.solver not in SOLVERS:
+            raise InputError(source, "solver", f"one of {', '.join(SOLVERS)}",
+                             got=repr(self.solver))
+        if self.cfg < 0:
+            raise InputError(source, "cfg", "a guidance weight >= 0", got=self.cfg)
+        return self
+
+
+VARIANTS = ("mar", "parallel", "pose")
 
 FLOW_PRESETS: dict[str, FlowConfig] = {
     "tiny": FlowConfig(name="tiny", text_encoder="hash", text_dim=64, bps_dim=4096, hidden=64,
@@ -74,17 +113,19 @@ FLOW_PRESETS: dict[str, FlowConfig] = {
 }
 
 
-def get_flow_config(name: str, **overrides) -> FlowConfig:
-    """A preset by name with field overrides (``text_dim`` follows ``text_encoder``)."""
+def get_flow_config(name: str, *, source: str = "--set", **overrides) -> FlowConfig:
+    """A preset by name with type-checked field overrides (``text_dim`` follows
+    ``text_encoder``); ``source`` names the overrides' origin in error messages."""
+    from hoflow.config import _replace_nested
     from hoflow.errors import InputError
 
     if name not in FLOW_PRESETS:
         raise InputError("--preset", None, f"one of {sorted(FLOW_PRESETS)}", got=repr(name))
-    cfg = dataclasses.replace(FLOW_PRESETS[name], **overrides)
-    if "text_encoder" in overrides and "text_dim" not in overrides:
+    cfg = _replace_nested(FLOW_PRESETS[name], overrides, source) if overrides else \
+        dataclasses.replace(FLOW_PRESETS[name])
+    if "text_encoder" in overrides and "text_dim" not in overrides \
+            and cfg.text_encoder in TEXT_DIMS:
         cfg.text_dim = TEXT_DIMS[cfg.text_encoder]
-    if cfg.variant not in ("mar", "parallel", "pose"):
-        raise InputError("--variant", None, "'mar', 'parallel' or 'pose'", got=repr(cfg.variant))
     if cfg.variant == "parallel" and "iterations" not in overrides:
         cfg.iterations = 1   # R3: every token predicted at once, no autoregression
-    return cfg
+    return cfg.validate(source)

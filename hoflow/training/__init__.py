@@ -4,6 +4,7 @@
 * :mod:`.checkpoint` — atomic, code-free checkpoints (``torch.load(weights_only=True)``)
 * :mod:`.optim` — AdamW with linear warm-up + cosine decay, and the EMA of weights
 * :mod:`.distributed` — process-group set-up and a step-indexed global batch sampler
+* :mod:`.runs` — run-folder checks before anything loads (resume / --force rules) and seeding
 """
 
 from hoflow.training.loop import TrainConfig, Trainer

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import io
 import random
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -73,11 +74,11 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu",
     if not p.is_file():
         raise InputError(p, None, "an existing hoflow checkpoint file", got="no such file")
     try:
-        data = torch.load(p, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch warns about foreign pickles before refusing
+            warnings.simplefilter("ignore", UserWarning)
+            data = torch.load(p, map_location=map_location, weights_only=True)
     except Exception as e:  # unpickling refused or corrupt file
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise InputError(p, None, "a hoflow checkpoint loadable with weights_only=True "
-                         "(tensors and plain containers only)", got=first[:200])
+        raise InputError(p, None, "a hoflow checkpoint", got=_why_refused(p, e)) from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise InputError(p, "format", f"{CHECKPOINT_FORMAT!r}", got="another kind of file")
     ver = data.get("format_version")
@@ -88,6 +89,36 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu",
     if kind is not None and data.get("kind") != kind:
         raise InputError(p, "kind", f"a {kind!r} checkpoint", got=repr(data.get("kind")))
     return data
+
+
+_ZIP_MAGIC = b"PK\x03\x04"   # torch.save's default container
+_PICKLE_PROTO = 0x80          # first byte of a protocol >= 2 pickle (torch's legacy format)
+
+
+def _why_refused(path: Path, err: Exception) -> str:
+    """Plain words for a failed ``weights_only`` load (torch's own message advises turning the
+    protection off, which is the one thing a user must not do with a file they cannot trust)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        return f"an unreadable file ({e.strerror or e})"
+    text = str(err)
+    if "Weights only load failed" in text and (head == _ZIP_MAGIC or
+                                               head[:1] == bytes([_PICKLE_PROTO])):
+        import re
+
+        found = re.search(r"GLOBAL ([\w.]+)", text)
+        what = f" ({found.group(1)})" if found else ""
+        kind = "a PyTorch file" if head == _ZIP_MAGIC else "a Python pickle"
+        return (f"{kind} holding Python objects{what} that could execute code when loaded; "
+                "refused: it was not loaded and nothing in it ran (hoflow reads checkpoints "
+                "with weights_only=True, tensors and plain containers only)")
+    if not head:
+        return "an empty file"
+    if head == _ZIP_MAGIC:
+        return "a damaged or truncated file, or a zip archive that is not a PyTorch checkpoint"
+    return "a file that is not a PyTorch checkpoint"
 
 
 # -- plain-container conversions (weights_only=True accepts only these) -------------------

@@ -31,8 +31,19 @@ def run(args: argparse.Namespace) -> int:
     if not args.checkpoint or not args.data:
         raise InputError("hoflow evaluate vae", "--checkpoint/--data", "both a VAE checkpoint "
                          "and a data store")
+    if args.batch_size < 1:
+        raise InputError("--batch-size", None, "at least 1", got=args.batch_size)
+    if args.max_items is not None and args.max_items < 1:
+        raise InputError("--max-items", None, "at least 1 (omit it for the whole split)",
+                         got=args.max_items)
+    extra = args.paths[1:]
+    if extra:
+        raise InputError("hoflow evaluate vae", None, "no motion files (the VAE mode reads "
+                         "--data)", got=" ".join(extra))
     if args.out:
         check_writable(args.out, args.force)
+    from hoflow.data.store import Store
+    Store(args.data).split(args.split)   # a missing store or split fails before the model loads
     dev = resolve_device(args.device)
     model = load_vae(args.checkpoint, device=dev, mano_dir=getattr(args, "mano_dir", None))
     res = evaluate_vae(model, args.data, args.split, args.batch_size, dev, args.max_items,

@@ -16,6 +16,7 @@ frozen VAE weights, making the flow checkpoint a complete generator.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,7 @@ from hoflow.models.mar import FlowModel
 from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.loop import TrainConfig, Trainer
 from hoflow.training.pose_tokens import POSE_FIELD
+from hoflow.training.runs import check_init, check_run_folder, note, seed_everything
 from hoflow.training.vae import TOKEN_FIELD
 
 KIND = "flow"
@@ -89,23 +91,49 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
 
     ``overrides={"variant": "pose"}`` trains R1 on pose tokens (``hoflow encode --pose``),
     for which ``vae_checkpoint`` may be None."""
+    train = (train or TrainConfig(lr=1e-4, min_lr=1e-5)).validate()
+    resumed = check_run_folder(out, KIND, train, resume=resume, force=force)
+    check_init(init, (KIND, "pipeline"))   # fail now, not after the data and model are built
+    overrides = dict(overrides or {})
+    run_cfg = None
+    if resumed is not None:   # the run's own config wins on resume (variant included)
+        run_cfg = FlowConfig.from_dict(resumed["config"]["flow"],
+                                       f"{Path(out) / 'last.pt'} config")
+        if set(overrides) - {"variant"} or overrides.get("variant", run_cfg.variant) != \
+                run_cfg.variant:
+            note(f"--resume: the run's own model config is used (variant {run_cfg.variant!r}); "
+                 "--preset / --set / --variant apply to new runs only")
+    for key in ("num_tokens", "token_dim"):
+        if key in overrides:
+            raise InputError("--set", key, "no value: it is the shape of the store's tokens",
+                             got=overrides[key])
+    # --preset / --set checked now; the token shape is the store's, filled in below
+    cfg = run_cfg or get_flow_config(preset, **overrides)
+    pose = (run_cfg.variant if run_cfg else overrides.get("variant")) == "pose"
+    if vae_checkpoint is None and not pose:
+        raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
     store = Store(data)
-    pose = (overrides or {}).get("variant") == "pose"
     field = POSE_FIELD if pose else TOKEN_FIELD
     vae_ck = None if (pose and vae_checkpoint is None) else load_checkpoint(vae_checkpoint,
                                                                              kind="vae")
+    if len(store.split("train")) == 0:
+        raise InputError(data, "train", "at least one training sequence", got="an empty split")
     tok_shape = None
     if field in store.split("train").fields:
         tok_shape = store.split("train").batch([0], [field])[field].shape[1:]
     if tok_shape is None:
         raise InputError(data, field, "tokens (run `hoflow encode" + (" --pose" if pose else "")
                          + "` first)")
-    cfg = get_flow_config(preset, num_tokens=int(tok_shape[0]), token_dim=int(tok_shape[1]),
-                          **(overrides or {}))
-    if resume and (Path(out) / "last.pt").exists():
-        cfg = FlowConfig.from_dict(load_checkpoint(Path(out) / "last.pt")["config"]["flow"])
+    if run_cfg is None:
+        cfg = dataclasses.replace(cfg, num_tokens=int(tok_shape[0]),
+                                  token_dim=int(tok_shape[1])).validate()
+    if (cfg.num_tokens, cfg.token_dim) != tuple(int(x) for x in tok_shape):
+        raise InputError(data, field, f"tokens of shape (L, D) = ({cfg.num_tokens}, "
+                         f"{cfg.token_dim}) as the run being resumed",
+                         got=tuple(int(x) for x in tok_shape))
     mean, std = token_stats(store, token_field=field)
     items = FlowItems(store, "train", cfg.text_encoder, mean, std, token_field=field)
+    seed_everything(train.seed)   # the initial weights follow --seed
     model = FlowModel(cfg)
     model_config = {"flow": cfg.to_dict(), "token_mean": mean.tolist(),
                     "token_std": std.tolist(), "vae": vae_ck["config"] if vae_ck else None,
@@ -114,9 +142,10 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
                     "frames": store.frames}
     vae_state = None if vae_ck is None else (vae_ck["ema"] if vae_ck.get("ema")
                                              else vae_ck["model"])
-    trainer = Trainer(model, lambda m, b: m(b), items, train or TrainConfig(lr=1e-4,
-                      min_lr=1e-5), out, kind=KIND, model_config=model_config, init=init,
-                      resume=resume, force=force, progress=progress,
+    trainer = Trainer(model, lambda m, b: m(b), items, train, out, kind=KIND,
+                      model_config=model_config, init=init,
+                      resume=False if resumed is None else resumed, force=force,
+                      progress=progress,
                       extra={"data": str(data), "vae_checkpoint": str(vae_checkpoint),
                              **({"vae_state": vae_state} if vae_state is not None else {})})
     trainer.fit()

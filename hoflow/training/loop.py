@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,11 +31,13 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from hoflow.errors import InputError, OutputExistsError
+from hoflow.errors import InputError
 from hoflow.training.checkpoint import (load_checkpoint, rng_state, save_checkpoint,
                                         set_rng_state)
 from hoflow.training.distributed import GlobalBatchSampler, setup_distributed
 from hoflow.training.optim import EMA, make_adamw, warmup_cosine
+from hoflow.training.runs import CHECKPOINT_NAME, check_run_folder
+from hoflow.utils.io import atomic_write_text
 
 LossFn = Callable[[nn.Module, dict], "tuple[torch.Tensor, dict[str, Any]]"]
 
@@ -62,6 +65,53 @@ class TrainConfig:
     def to_dict(self) -> dict:
         """Plain dict (stored in checkpoints and config.json)."""
         return dataclasses.asdict(self)
+
+    def validate(self) -> "TrainConfig":
+        """Check every setting (named by its ``hoflow train`` option); returns ``self``.
+
+        Raises :class:`InputError` for a value that would otherwise fail deep inside the
+        loop (``--batch-size 0``, ``--ckpt-every 0``), poison it silently (``--lr nan``) or
+        do nothing while reporting success (``--max-steps 0``)."""
+        def need(name: str, ok: bool, expected: str) -> None:
+            if not ok:
+                raise InputError(_OPTION.get(name, name), None, expected, got=getattr(self, name))
+
+        def integer(name: str, lo: int, hi: int | None = None) -> None:
+            v = getattr(self, name)
+            good = isinstance(v, int) and not isinstance(v, bool) and v >= lo and (
+                hi is None or v <= hi)
+            need(name, good, f"an integer >= {lo}" if hi is None else
+                 f"an integer in [{lo}, {hi}]")
+
+        def number(name: str, lo: float, hi: float | None = None, what: str = "") -> None:
+            v = getattr(self, name)
+            good = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(
+                v) and v >= lo and (hi is None or v <= hi)
+            need(name, good, what or (f"a finite number >= {lo:g}" if hi is None else
+                                      f"a finite number in [{lo:g}, {hi:g}]"))
+
+        integer("max_steps", 1)
+        integer("batch_size", 1)
+        number("lr", 0, what="a finite learning rate > 0")
+        need("lr", self.lr > 0, "a finite learning rate > 0")
+        number("min_lr", 0, self.lr, what=f"a finite learning rate in [0, --lr={self.lr:g}]")
+        integer("warmup_steps", 0)
+        number("weight_decay", 0)
+        number("grad_clip", 0, what="a finite norm >= 0 (0 disables clipping)")
+        number("ema_decay", 0, 1)
+        integer("log_every", 1)
+        integer("ckpt_every", 1)
+        integer("seed", 0, 2**32 - 1)
+        need("bf16", isinstance(self.bf16, bool), "true or false")
+        from hoflow.training.distributed import resolve_device
+        resolve_device(self.device)  # an InputError for an unknown or missing device
+        return self
+
+
+_OPTION = {"max_steps": "--max-steps", "batch_size": "--batch-size", "lr": "--lr",
+           "min_lr": "--min-lr", "warmup_steps": "--warmup", "ema_decay": "--ema",
+           "grad_clip": "--grad-clip", "seed": "--seed", "ckpt_every": "--ckpt-every",
+           "log_every": "--log-every", "bf16": "--bf16", "weight_decay": "weight_decay"}
 
 
 class _LossModule(nn.Module):
@@ -103,19 +153,28 @@ class Trainer:
 
     def __init__(self, model: nn.Module, loss_fn: LossFn, dataset, cfg: TrainConfig,
                  out_dir: str | Path, kind: str, model_config: dict,
-                 init: str | Path | None = None, resume: bool = False, force: bool = False,
+                 init: str | Path | None = None, resume: bool | dict = False,
+                 force: bool = False,
                  augment: Callable | None = None, progress: bool = True,
                  fetch: Callable | None = None, extra: dict | None = None):
-        self.cfg, self.kind, self.model_config = cfg, kind, model_config
+        self.cfg, self.kind, self.model_config = cfg.validate(), kind, model_config
         self.out_dir = Path(out_dir)
+        # ``resume``: a checkpoint dict already checked by check_run_folder (the train_*
+        # functions check the folder before loading data), or a flag to check it here
+        resumed = resume if isinstance(resume, dict) else check_run_folder(
+            self.out_dir, kind, cfg, resume=bool(resume), force=force)
         self.dist = setup_distributed(cfg.device)
         self.device = self.dist.device
+        if cfg.batch_size % self.dist.world_size:
+            raise InputError("--batch-size", None, f"a multiple of the {self.dist.world_size} "
+                             "processes (the global batch is split evenly)", got=cfg.batch_size)
         self.progress, self.augment, self.extra = progress, augment, extra or {}
         self.fetch = fetch or _default_fetch
         self.dataset = dataset
-        self.ckpt_path = self.out_dir / "last.pt"
-        if self.ckpt_path.exists() and not (resume or force):
-            raise OutputExistsError(self.ckpt_path)
+        if len(dataset) == 0:
+            raise InputError(extra.get("data", "dataset") if extra else "dataset", None,
+                             "at least one training item", got="an empty training split")
+        self.ckpt_path = self.out_dir / CHECKPOINT_NAME
         torch.manual_seed(cfg.seed + self.dist.rank)
 
         self.model = model.to(self.device)
@@ -130,8 +189,8 @@ class Trainer:
         self.sampler = GlobalBatchSampler(len(dataset), cfg.batch_size, self.dist.rank,
                                           self.dist.world_size, cfg.seed)
         self.state = TrainState()
-        if resume and self.ckpt_path.exists():
-            self._load(self.ckpt_path)
+        if resumed is not None:
+            self._load(resumed)
         wrapped: nn.Module = _LossModule(self.model, loss_fn)
         if self.dist.enabled:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -160,8 +219,8 @@ class Trainer:
             "optimizer": self.opt.state_dict(), "step": self.state.step,
             "world_size": self.dist.world_size, "rng": rngs, "extra": self.extra})
 
-    def _load(self, path: Path) -> None:
-        ck = load_checkpoint(path, map_location=self.device, kind=self.kind)
+    def _load(self, ck: dict) -> None:
+        """Continue from checkpoint dict ``ck`` (tensors on any device: copied over)."""
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict({**ck["ema_state"], "shadow": ck["ema"]})
         self.opt.load_state_dict(ck["optimizer"])
@@ -212,10 +271,10 @@ class Trainer:
         writer = csv_file = tb = None
         if main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            (self.out_dir / "config.json").write_text(json.dumps(
+            atomic_write_text(self.out_dir / "config.json", json.dumps(
                 {"kind": self.kind, "model": self.model_config, "train": cfg.to_dict()},
                 indent=2))
-            csv_file = open(self.out_dir / "log.csv", "a", newline="")
+            csv_file = _open_log(self.out_dir / "log.csv", self.state.step)
             tb = _tensorboard(self.out_dir / "tb")
         bar = tqdm(total=cfg.max_steps, initial=self.state.step, disable=not (main and
                    self.progress), desc=f"train {self.kind}", dynamic_ncols=True)
@@ -254,6 +313,25 @@ class Trainer:
             if tb is not None:
                 tb.close()
         return self.state
+
+
+def _open_log(path: Path, start: int):
+    """``log.csv`` opened for appending rows after step ``start``: rows of later steps (logged
+    by a run killed after its last checkpoint, or by the run ``--force`` replaces) are dropped
+    first, so a resumed run's log has each step once."""
+    if path.exists():
+        lines = path.read_text().splitlines(keepends=True)
+        keep = lines[:1] + [ln for ln in lines[1:] if _log_step(ln) <= start] if start else []
+        if len(keep) != len(lines):
+            atomic_write_text(path, "".join(keep) if len(keep) > 1 else "", force=True)
+    return open(path, "a", newline="")
+
+
+def _log_step(line: str) -> float:
+    try:
+        return int(line.split(",", 1)[0])
+    except ValueError:
+        return math.inf
 
 
 def _tensorboard(path: Path):

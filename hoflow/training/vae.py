@@ -11,14 +11,16 @@ MANO data itself is never stored (it is licensed): a MANO-trained checkpoint nee
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from hoflow.config import VAEConfig, get_vae_config
+from hoflow.config import VAEConfig, apply_overrides, get_vae_config
 from hoflow.data.store import Store
+from hoflow.errors import InputError
 from hoflow.hands import load_hand
 from hoflow.metrics.recon import object_chamfer_cm2
 from hoflow.models.features import params_from_targets
@@ -28,6 +30,7 @@ from hoflow.training.augment import RandomRotation
 from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.hand_items import HandItems
 from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.training.runs import check_init, check_run_folder, note, seed_everything
 
 KIND = "vae"
 TOKEN_FIELD = "tokens"   # (num_seqs, L, 4 * latent) added to the store by `hoflow encode`
@@ -68,10 +71,28 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     ``augment``: True / 'so3' (uniform random rotations, the paper), 'z' (about the up axis
     only, easier for short runs on z-up data), False / 'none'. Ignored (no augmentation) when
     the config's ``object_relative`` is 'full', where such a rotation cancels exactly."""
+    train = (train or TrainConfig()).validate()
+    resumed = check_run_folder(out, KIND, train, resume=resume, force=force)
+    check_init(init, ("vae",))   # fail now, not after the data and model are built
+    if resumed is None:       # --preset / --set checked before the store is opened
+        if "frames" in (overrides or {}):
+            raise InputError("--set", "frames", "no value: the sequence length is the data "
+                             "store's", got=overrides["frames"])
+        cfg = apply_overrides(get_vae_config(preset), overrides, "--set")
     store = Store(data)
-    cfg = get_vae_config(preset, frames=store.frames, **(overrides or {}))
-    if resume and (Path(out) / "last.pt").exists():   # the run's own config wins on resume
-        cfg = VAEConfig.from_dict(load_checkpoint(Path(out) / "last.pt")["config"]["vae"])
+    if resumed is not None:   # the run's own config (model sizes, hand) wins on resume
+        cfg = VAEConfig.from_dict(resumed["config"]["vae"], f"{Path(out) / 'last.pt'} config")
+        was = resumed["config"].get("hand", "builtin")
+        if overrides or was != hand:
+            note(f"--resume: the run's own model config is used (hand {was!r}); "
+                 "--preset / --set / --hand apply to new runs only")
+        hand = was
+        if cfg.frames != store.frames:
+            raise InputError(data, "frames", f"{cfg.frames} frames per sequence, as the run "
+                             "being resumed", got=store.frames)
+    else:
+        cfg = dataclasses.replace(cfg, frames=store.frames).validate(f"{data} (store frames)")
+    seed_everything(train.seed)   # the initial weights follow --seed
     model = build_vae(cfg, hand, mano_dir)
     items = HandItems(store, "train")
     rest = {"right": model.hand_model.rest_joints[0].detach().cpu()}
@@ -79,9 +100,10 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
         # a global rotation of the whole sequence cancels exactly in the object's frame-0
         # frame (tests/test_features.py): augmenting would only cost time
         augment = False
-    trainer = Trainer(model, vae_loss_fn, items, train or TrainConfig(), out, kind=KIND,
+    trainer = Trainer(model, vae_loss_fn, items, train, out, kind=KIND,
                       model_config={"vae": cfg.to_dict(), "hand": hand},
-                      init=init, resume=resume, force=force, progress=progress,
+                      init=init, resume=False if resumed is None else resumed, force=force,
+                      progress=progress,
                       augment=None if augment in (False, "none") else RandomRotation(
                           rest, axis="z" if augment == "z" else None),
                       extra={"data": str(data)})
@@ -105,8 +127,14 @@ def evaluate_vae(model: InterVAE, data: str | Path, split: str = "test", batch_s
     summed), over valid (unpadded) frames, with z = μ (no sampling). All in the scene frame
     (the object's frame-0 translation removed), which leaves every error unchanged.
     """
+    if batch_size < 1 or (max_items is not None and max_items < 1):
+        raise InputError("--batch-size/--max-items", None, "at least 1",
+                         got=f"{batch_size}/{max_items}")
     items = HandItems(Store(data), split)
     n = len(items) if max_items is None else min(max_items, len(items))
+    if n == 0:
+        raise InputError(data, f"split {split!r}", "at least one hand sequence to evaluate",
+                         got="none")
     hand = model.hand_on(torch.device(device))
     acc = {s: {"v": [], "j": []} for s in ("right", "left")}
     e_o, cd = [], []

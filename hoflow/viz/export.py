@@ -15,7 +15,10 @@ MANO parameters are not exported (tools cannot use them); they stay in the motio
 
 OBJ (:func:`export_obj_sequence`): a folder with ``frame_00000.obj`` ... one file per frame
 holding the object (``o object``) and each hand (``o right_hand`` / ``o left_hand``) as world
-vertices, plus ``faces`` per part (1-based OBJ indices).
+vertices, plus ``faces`` per part (1-based OBJ indices). A new folder appears whole (written
+as a hidden sibling, then renamed). Into an existing folder (``force``) the frames are written
+in a hidden subfolder and then moved in: ``force`` replaces only hoflow's own frame files
+(older frames past the new last one are removed too) and never touches any other file.
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ import contextlib
 import os
 import shutil
 import tempfile
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -105,9 +107,9 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
     """
     import pygltflib as G
 
-    from hoflow.utils.io import atomic_write_bytes, check_writable
+    from hoflow.utils.io import atomic_write_bytes, check_output_file
 
-    out = check_writable(out_path, force)
+    out = check_output_file(out_path, force)
     if out.suffix.lower() != ".glb":
         raise InputError("--out", None, "a .glb file name", got=str(out))
     sc = _scene(sequence, hand, mano_dir, up_axis)
@@ -196,18 +198,26 @@ def export_obj_sequence(sequence, out_dir, force: bool = False, hand="builtin",
                         progress: bool = False) -> Path:
     """Write ``out_dir/frame_%05d.obj`` (world vertices, metres), one file per frame.
 
-    The folder appears whole: files go to a temporary sibling folder renamed at the end. An
-    existing non-empty ``out_dir`` is refused unless ``force`` (then it is replaced).
+    A new folder appears whole (a temporary sibling folder renamed at the end). An existing
+    non-empty ``out_dir`` is refused unless ``force``; with ``force`` only hoflow's frame files
+    in it are replaced (see the module docstring), other files stay as they are.
     """
+    from hoflow.utils.io import check_output_dir, check_replaceable, is_hoflow_output
+
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError("--out", None, "a folder for the OBJ sequence", got=f"{out} is a file")
-    if out.is_dir() and any(out.iterdir()) and not force:
+    check_output_dir(out)
+    existing = out.is_dir()
+    if existing and any(out.iterdir()) and not force:
         raise OutputExistsError(out)
     sc = _scene(sequence, hand, mano_dir, up_axis)
+    names = [f"frame_{k:05d}.obj" for k in range(sc.num_frames)]
+    if existing:
+        for name in names:  # a file of the user's with a frame's name: refuse, even with force
+            check_replaceable(out / name, force=True)
     obj_world = sc.object_world_vertices()
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name}.", dir=out.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{out.name or 'frames'}.",
+                                dir=out if existing else out.parent))
     idx = range(sc.num_frames)
     if progress:
         from tqdm import tqdm
@@ -217,15 +227,18 @@ def export_obj_sequence(sequence, out_dir, force: bool = False, hand="builtin",
             parts = [("object", obj_world[k], sc.object_faces)]
             parts += [(f"{h.side}_hand", h.vertices[k], h.faces) for h in sc.hands]
             header = f"# hoflow frame {k} t={k / sc.fps:.4f} s, metres, {sc.up_axis}-up world"
-            (tmp / f"frame_{k:05d}.obj").write_text(_obj_text(parts, header))
-        old = None
-        if out.exists():  # force: move the old folder aside, swap, then delete it
-            old = out.parent / f".tmp-old-{uuid.uuid4().hex[:8]}-{out.name}"
-            os.replace(out, old)
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; use the user's default
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            (tmp / names[k]).write_text(_obj_text(parts, header))
+        if existing:  # move the frames in; then drop older hoflow frames past the last one
+            for name in names:
+                os.replace(tmp / name, out / name)
+            keep = set(names)
+            for old in out.glob("frame_*.obj"):
+                if old.name not in keep and is_hoflow_output(old):
+                    old.unlink()
+            tmp.rmdir()
+        else:
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; use the user's default
+            os.replace(tmp, out)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             shutil.rmtree(tmp)

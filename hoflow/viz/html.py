@@ -168,6 +168,7 @@ def viewer_html(scenes: list[Scene], hand_model: str = "builtin") -> str:
     return "".join([
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n",
         "<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\n",
+        "<meta name=\"generator\" content=\"hoflow\">\n",
         f"<title>{title} - hoflow viewer</title>\n<style>{_CSS}</style></head><body>",
         _BODY.format(title=title),
         f"<script id=\"hoflow-data\" type=\"application/json\">{data}</script>\n",
@@ -191,9 +192,9 @@ def write_viewer(sequences, out_path: str | os.PathLike, force: bool = False,
         up_axis: override every sequence's ``metadata['up_axis']``.
     Returns the written path.
     """
-    from hoflow.utils.io import atomic_write_text, check_writable
+    from hoflow.utils.io import atomic_write_text, check_output_file
 
-    out = check_writable(out_path, force)
+    out = check_output_file(out_path, force)
     seqs = load_sequences(sequences)
     if titles is not None and len(titles) != len(seqs):
         raise InputError("titles", None, f"{len(seqs)} titles (one per sequence)", got=len(titles))

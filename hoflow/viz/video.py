@@ -314,9 +314,10 @@ def render_video(sequence, out_path, force: bool = False, camera=None, fps: floa
     """
     import imageio.v2 as imageio
 
-    from hoflow.utils.io import check_writable
+    from hoflow.utils.checks import float_in
+    from hoflow.utils.io import check_output_file
 
-    out = check_writable(out_path, force)
+    out = check_output_file(out_path, force)
     suffix = out.suffix.lower()
     if suffix not in (".mp4", ".gif"):
         raise InputError("--out", None, "a .mp4 or .gif file name", got=str(out))
@@ -327,9 +328,8 @@ def render_video(sequence, out_path, force: bool = False, camera=None, fps: floa
     scene = sequence if isinstance(sequence, Scene) else build_scene(
         load_sequences(sequence)[0], hand=hand, mano_dir=mano_dir,
         contact_threshold=contact_threshold, up_axis=up_axis)
-    rate = float(fps or scene.fps)
-    if not np.isfinite(rate) or rate <= 0:
-        raise InputError("--fps", None, "a positive frame rate", got=fps)
+    # a GIF stores each frame's delay in 16-bit centiseconds: at most ~655 s; keep it sane
+    rate = float_in(scene.fps if fps is None else fps, "--fps", 0.1, 240.0)
     gen = render_frames(scene, (w, h), camera, frames, supersample, progress=progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".tmp-{uuid.uuid4().hex[:8]}-{out.name}"  # keeps the suffix for ffmpeg

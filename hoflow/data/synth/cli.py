@@ -48,6 +48,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--frames", None, "at least 40 frames", got=args.frames)
     if args.workers < 1:
         raise InputError("--workers", None, "a positive integer", got=args.workers)
+    for opt, value in (("--num-objects", args.num_objects), ("--per-object", args.per_object)):
+        if value < 1:
+            raise InputError(opt, None, "a positive integer", got=value)
+    if args.seed < 0:   # numpy's SeedSequence takes non-negative integers only
+        raise InputError("--seed", None, "a non-negative integer", got=args.seed)
     if args.hand == "mano":
         import os
         if not (args.mano_dir or os.environ.get("HOFLOW_MANO_DIR")):

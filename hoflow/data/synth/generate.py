@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import multiprocessing as mp
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -38,7 +37,7 @@ import torch
 
 from hoflow.data.synth.prompts import INTENTS
 from hoflow.errors import InputError, OutputExistsError
-from hoflow.utils.io import atomic_write_text
+from hoflow.utils.io import atomic_write_text, nearest_existing, remove_empty_dirs
 
 MIN_CONTACT_RATIO = 0.01
 GATE_PENETRATION = 0.005      # m, equals grasp.MAX_PENETRATION
@@ -353,21 +352,27 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
         raise InputError(cfg_path, None, "the same settings to resume this partial run "
                          "(or pass --force to start over)", got="different settings")
     specs = _objects_list(cfg)
+    existed = nearest_existing(out / "motions")      # what to keep if nothing is made
+    had_cfg = cfg_path.exists()
     (out / "motions").mkdir(parents=True, exist_ok=True)
     atomic_write_text(cfg_path, cfg_json)
     jobs = [(cfg, i, specs[i], str(out), force) for i in range(num_objects)]
     results, t0 = [], time.time()
     bar = tqdm(total=num_objects * per_object, desc="synth", unit="seq", disable=not progress)
-    if workers <= 1:
-        for j in jobs:
-            results.append(_object_job(j))
-            bar.update(per_object)
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for r in pool.imap_unordered(_object_job, jobs):
-                results.append(r)
+    try:
+        if workers <= 1:
+            for j in jobs:
+                results.append(_object_job(j))
                 bar.update(per_object)
-    bar.close()
+        else:
+            from hoflow.utils.pool import spawn_pool   # workers leave Ctrl-C to this process
+
+            with spawn_pool(workers) as pool:
+                for r in pool.imap_unordered(_object_job, jobs):
+                    results.append(r)
+                    bar.update(per_object)
+    finally:
+        bar.close()
     elapsed = time.time() - t0
     results.sort(key=lambda r: r["index"])
     counts: dict = {}
@@ -375,6 +380,18 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
         for k, v in r["counts"].items():
             counts[k] = counts.get(k, [] if isinstance(v, list) else 0) + v
     made = counts.get("sequences", 0)
+    if made + counts.get("resumed", 0) == 0:
+        # nothing to show for the run: leave no manifest (a rerun must not be refused as
+        # "already exists") and remove what this run created
+        if not had_cfg:
+            cfg_path.unlink(missing_ok=True)
+        remove_empty_dirs(out / "motions", existed)
+        why = (counts.get("skipped") or [""])[0]
+        raise InputError(objects_dir or "synth", None, "objects that give at least one "
+                         "sequence passing the quality gates",
+                         got=f"0 sequences from {num_objects} objects ("
+                         f"{counts.get('failed_slots', 0)} slots without a valid grasp"
+                         + (f"; first skipped object: {why}" if why else "") + ")")
     drawn = made + counts.get("gate_rejected", 0)
     report = {
         "generator": "hoflow.data.synth", "config": asdict(cfg),
