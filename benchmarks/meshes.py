@@ -231,7 +231,7 @@ def main(argv=None) -> int:
                  "merged by position); manifold: manifold3d accepts the mesh as loaded "
                  "(volume sign not checked). Repairs and IV path come from the evaluation "
                  "(the repaired mesh); 'approx' is True when IV came from the proxy/voxel "
-                 "fallback or the mesh stayed open after repair.")
+                 "fallback or the mesh is not a closed solid after repair.")
     notes.append("Before this benchmark's fixes (issue 13): 90 of 106 real meshes crashed in "
                  "the metrics (ManifoldError), and the 327,680-face mesh took 147 s.")
     summary, table = tables(rows)

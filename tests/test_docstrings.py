@@ -32,7 +32,7 @@ MODULES = [
     "hoflow.errors", "hoflow.utils.checks", "hoflow.utils.pool", "hoflow.data.motion_file",
     "hoflow.data.user_mesh", "hoflow.commands._prompts", "hoflow.training.runs",
     "hoflow.geometry.repair", "hoflow.geometry.orient", "hoflow.geometry.solid",
-    "hoflow.metrics.decimate",
+    "hoflow.metrics.decimate", "hoflow.geometry.lattice",
 ]
 
 

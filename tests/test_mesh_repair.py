@@ -215,4 +215,5 @@ def test_self_overlapping_body_is_flagged_not_exact():
     man = to_manifold(m.vertices, m.faces, allow_negative=True)
     assert man is None or man.volume() > a.volume * 1.99        # the double count
     with pytest.warns(MeshRepairWarning):
-        assert ObjectEvaluator(m.vertices, m.faces).approximate_mesh
+        ev = ObjectEvaluator(m.vertices, m.faces)
+    assert ev.approximate_mesh and ev.volume.manifold is None      # not trusted: the proxy

@@ -29,9 +29,13 @@ def to_manifold(vertices: np.ndarray, faces: np.ndarray, allow_negative: bool = 
     """A manifold3d solid of (V,3) vertices (metres) and (F,3) faces, or None if manifold3d
     rejects the mesh (3.x: a status other than NoError; 4.x: ManifoldError), the result is
     empty, or its volume is not positive (inside-out; unless ``allow_negative``)."""
+    v = np.asarray(vertices, dtype=np.float32).reshape(-1, 3)
+    f = np.asarray(faces).reshape(-1, 3)
+    if len(f) == 0 or len(v) == 0:   # e.g. what a failed decimation returns
+        return None
     try:
-        mesh = m3.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-                       tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
+        mesh = m3.Mesh(vert_properties=np.ascontiguousarray(v),
+                       tri_verts=np.ascontiguousarray(f, dtype=np.uint32))
         man = m3.Manifold(mesh)
         status = getattr(man, "status", None)
         if status is not None and status() != m3.Error.NoError:

@@ -140,7 +140,11 @@ class ObjectEvaluator:
         self.contact_threshold = float(thr)
         self.volume_method = volume_method
         self.sdf = MeshSDF(v, f, source="object")
-        self.volume = ObjectVolume(v, f, self.sdf) if self.protocol.volume == "exact" else None
+        # a mesh the repair found not to be a plain solid (open, self-overlapping) gets the
+        # proxy, even where manifold3d would accept it (repair=False: taken as given)
+        self.volume = (ObjectVolume(v, f, self.sdf, trust_solid=self.repair.complete or
+                                    not repair)
+                       if self.protocol.volume == "exact" else None)
         self.shell = (ShellVoxelizer(v, f, self.protocol.volume_pitch)
                       if self.protocol.volume == "latenthoi_shell" else None)
         if self.volume is not None:

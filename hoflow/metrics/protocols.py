@@ -8,7 +8,7 @@ evaluation code so numbers can sit next to published ones):
 choice              ``exact``                           ``latenthoi``
 ==================  ==================================  =====================================
 frames              all                                 50: round(linspace(0, T-1, 50))
-object mesh         as given                            decimated to 1000 faces (see below)
+object mesh         repaired (hoflow.geometry.repair)   repaired, decimated to 1000 faces
 penetrating vertex  signed distance < 0 (winding sign)  inside the object (winding number;
                                                         = the reference's ray parity on
                                                         closed meshes)

@@ -14,7 +14,8 @@
    centres of a cubic lattice at ``pitch`` (default :data:`FILLED_VOXEL_PITCH` = 1 mm; centres
    at integer multiples of the pitch in the object frame) inside *both* meshes (generalised
    winding number), times pitch^3. Error ~ surface area x pitch / 2 at worst; ~1 % at 1 mm for
-   centimetre overlaps (tests at several pitches).
+   centimetre overlaps (tests at several pitches). As the automatic last resort the pitch is
+   coarsened to keep <= 250k lattice points per frame (a large overlap at 1 mm took minutes).
 3. :func:`latenthoi_shell_volume` -- the LatentHOI / DiffH2O reference IV *as that code computes
    it with trimesh >= 3*: voxelise the posed **object** (``voxelized(0.005)``, which yields only
    the voxels its *surface* passes through), count those voxel centres inside the **open**
@@ -43,6 +44,7 @@ PROXY_PITCH = 0.002          # metres, lattice of the watertight proxy of non-ma
 _PROXY_MAX_FACES = 20000
 LATENTHOI_PITCH = 0.005      # metres, every reference caller passes 5 mm
 _MAX_LATTICE_POINTS = 4_000_000
+_AUTO_VOXEL_POINTS = 250_000  # per frame, when filled voxels are the automatic last resort
 
 
 def _manifold(vertices: np.ndarray, faces: np.ndarray) -> m3.Manifold | None:
@@ -97,6 +99,13 @@ def _level_set_proxy(sdf: MeshSDF, pitch: float) -> m3.Manifold | None:
         return None
     # exact values near the surface (where marching cubes interpolates), bounds elsewhere
     values = signed_lattice(sdf, lo, pitch, dims)
+    # the lattice border lies 2 pitches outside the object's box: outside by definition (an
+    # open mesh's winding number can exceed 0.5 there, which would leave the surface open)
+    for ax_ in range(3):
+        idx = [slice(None)] * 3
+        for end in (0, -1):
+            idx[ax_] = end
+            values[tuple(idx)] = np.maximum(values[tuple(idx)], pitch)
     if not (values < 0).any():
         return None
     ax = [lo[i] + np.arange(dims[i]) * pitch for i in range(3)]
@@ -106,6 +115,11 @@ def _level_set_proxy(sdf: MeshSDF, pitch: float) -> m3.Manifold | None:
                                  int(dims[1]), int(dims[2]), 0.0)
     if len(f) == 0:
         return None
+    # igl repeats some vertices (where a lattice value is exactly 0): merge them, drop the
+    # faces that collapse, or manifold3d sees boundary edges
+    v, inv = np.unique(np.asarray(v), axis=0, return_inverse=True)
+    f = inv.reshape(-1)[np.asarray(f)]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
     if len(f) > _PROXY_MAX_FACES:  # keep per-frame booleans cheap; MC output is manifold
         out = igl.decimate(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
                            _PROXY_MAX_FACES)
@@ -130,12 +144,18 @@ class ObjectVolume:
     Args:
         vertices (M,3), faces (F,3): the object, metres.
         sdf: an existing :class:`MeshSDF` of the same mesh (built if omitted).
+        proxy: allow the watertight proxy when there is no exact solid.
+        trust_solid: use manifold3d's solid of the mesh when it accepts it (False when
+            :func:`hoflow.geometry.repair.repair_mesh` found it is not a plain solid).
     """
 
-    def __init__(self, vertices, faces, sdf: MeshSDF | None = None, proxy: bool = True):
+    def __init__(self, vertices, faces, sdf: MeshSDF | None = None, proxy: bool = True,
+                 trust_solid: bool = True):
         self.vertices, self.faces = check_mesh(vertices, faces, "object")
         self.sdf = sdf if sdf is not None else MeshSDF(self.vertices, self.faces)
-        self.manifold = _solid(self.vertices, self.faces)
+        # trust_solid=False: the mesh is known not to be a plain solid (e.g. it overlaps
+        # itself: manifold3d accepts that and counts the overlap twice): use the proxy
+        self.manifold = _solid(self.vertices, self.faces) if trust_solid else None
         self.allow_proxy = proxy
         self._proxy: m3.Manifold | None | bool = None   # False: tried and failed
         self.proxy_pitch: float | None = None          # metres, once the proxy is built
@@ -166,8 +186,11 @@ class ObjectVolume:
         return float((hand ^ solid).volume()), how
 
     def filled_voxels(self, hand_vertices: np.ndarray, hand_faces: np.ndarray,
-                      pitch: float = FILLED_VOXEL_PITCH) -> float:
-        """IV in m^3: lattice centres k*pitch inside both meshes, times pitch^3."""
+                      pitch: float = FILLED_VOXEL_PITCH, max_points: int | None = None
+                      ) -> float:
+        """IV in m^3: lattice centres k*pitch inside both meshes, times pitch^3. With
+        ``max_points``, a pitch giving more lattice points in the overlap of the two boxes is
+        coarsened (x1.25 steps) until it fits, instead of refused."""
         if not pitch > 0:
             raise InputError("filled_voxels", "pitch", "a positive length in metres", got=pitch)
         hv = np.asarray(hand_vertices, dtype=np.float64)
@@ -175,6 +198,9 @@ class ObjectVolume:
         hi = np.minimum(hv.max(0), self.sdf.bbox[1])
         if (hi <= lo).any():
             return 0.0
+        while max_points and np.prod(np.floor(hi / pitch) - np.ceil(lo / pitch) + 1) > \
+                max_points:
+            pitch *= 1.25
         k_lo, k_hi = np.ceil(lo / pitch).astype(int), np.floor(hi / pitch).astype(int)
         counts = np.maximum(k_hi - k_lo + 1, 0)
         if counts.prod() == 0:
@@ -212,7 +238,9 @@ class ObjectVolume:
         elif method != "voxel":
             raise InputError("intersection volume", "method", "'auto', 'boolean' or 'voxel'",
                              got=method)
-        return self.filled_voxels(hand_vertices, hand_faces, pitch), "voxel"
+        # auto: the last resort must not fail or take minutes per frame on a large overlap
+        cap = _AUTO_VOXEL_POINTS if method == "auto" else None
+        return self.filled_voxels(hand_vertices, hand_faces, pitch, cap), "voxel"
 
 
 def latenthoi_shell_volume(object_vertices, object_faces, hand_vertices, hand_faces,
