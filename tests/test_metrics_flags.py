@@ -13,29 +13,16 @@ import trimesh
 
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.geometry.repair import MeshRepairWarning
-from hoflow.hands.base import HandModel, HandOutput
 from hoflow.metrics.evaluate import evaluate_files, format_table, to_json
 
 R = 0.03          # sphere 'hand' radius, m
 H = 0.0525        # object: the cube [-H, H]^3
 
 
-class SphereHand(HandModel):
-    """A closed icosphere 'hand' of radius R centred at ``transl`` (pose ignored)."""
+# the 3 cm sphere 'hand' (pose ignored) of the evaluate-CLI tests
+from test_evaluate_cli import R_HAND, SphereHand  # noqa: E402
 
-    def __init__(self, side="right"):
-        super().__init__()
-        s = trimesh.creation.icosphere(subdivisions=3, radius=R)
-        self.side = side
-        self.register_buffer("faces", torch.as_tensor(s.faces, dtype=torch.long))
-        self.register_buffer("rest_vertices", torch.as_tensor(s.vertices, dtype=torch.float32))
-        self.register_buffer("rest_joints", torch.zeros(16, 3))
-
-    def forward(self, global_orient, hand_pose, transl=None, betas=None):
-        v = self.rest_vertices[None] + transl[:, None]
-        j = transl[:, None].expand(-1, 16, 3)
-        return HandOutput(v, j, torch.cat([j, v[:, :5]], 1)[:, :21],
-                          torch.eye(4).expand(len(v), 16, 4, 4))
+assert R_HAND == R
 
 
 def _cap_cm3(h, r=R):
