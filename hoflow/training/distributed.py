@@ -6,6 +6,7 @@ and NCCL on CUDA. Without it everything degrades to a single process (rank 0 of 
 
 from __future__ import annotations
 
+import atexit
 import os
 from dataclasses import dataclass
 
@@ -64,13 +65,22 @@ def setup_distributed(device: str | None = "auto") -> DistInfo:
         torch.cuda.set_device(dev)
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+        # A process that exits with the group alive can die in C++ ("terminate called without
+        # an active exception", SIGABRT) while gloo's threads are torn down: destroy it first.
+        atexit.register(teardown_distributed)
     return DistInfo(rank=rank, world_size=world, local_rank=local, device=dev)
 
 
 def teardown_distributed() -> None:
-    """Destroy the default process group if one was created."""
+    """Destroy the default process group if one was created (idempotent; also run at exit)."""
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def barrier(info: DistInfo) -> None:
+    """Wait for every rank (no-op in a single process): ranks then leave a run together."""
+    if info.enabled and dist.is_initialized():
+        dist.barrier()
 
 
 class GlobalBatchSampler:

@@ -34,7 +34,7 @@ from torch import nn
 from hoflow.errors import InputError
 from hoflow.training.checkpoint import (load_checkpoint, rng_state, save_checkpoint,
                                         set_rng_state)
-from hoflow.training.distributed import GlobalBatchSampler, setup_distributed
+from hoflow.training.distributed import GlobalBatchSampler, barrier, setup_distributed
 from hoflow.training.optim import EMA, make_adamw, warmup_cosine
 from hoflow.training.runs import CHECKPOINT_NAME, check_run_folder
 from hoflow.utils.io import atomic_write_text
@@ -306,6 +306,7 @@ class Trainer:
                 bar.update(1)
                 if self.state.step % cfg.ckpt_every == 0 or self.state.step == cfg.max_steps:
                     self.save()
+            barrier(self.dist)   # rank 0 wrote the last checkpoint before any rank goes on
         finally:
             bar.close()
             if csv_file is not None:
