@@ -23,7 +23,7 @@ MODULES = [
     "hoflow.training.loop", "hoflow.training.checkpoint", "hoflow.training.optim",
     "hoflow.training.distributed", "hoflow.training.augment", "hoflow.training.vae",
     "hoflow.training.flow", "hoflow.training.pose_tokens", "hoflow.training.hand_items",
-    "hoflow.pipeline", "hoflow.data.preprocess",
+    "hoflow.pipeline.core", "hoflow.data.preprocess",
     "hoflow.viz.html", "hoflow.viz.video", "hoflow.viz.export", "hoflow.utils.io",
     "hoflow.data.synth.objects", "hoflow.data.synth.grasp", "hoflow.data.synth.trajectory",
     "hoflow.data.synth.prompts", "hoflow.data.synth.generate", "hoflow.training.bundle",
