@@ -8,7 +8,7 @@ Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.l
 
 1. ``hoflow data synth`` (fixed seed) -> ``hoflow data prepare --dataset synthetic`` (objects
    held out for the test split)
-2. ``hoflow train vae`` (small preset) -> ``hoflow evaluate vae`` (E_j, E_v, E_o, CD_o)
+2. ``hoflow train vae`` (small preset) -> ``hoflow evaluate-vae`` (E_j, E_v, E_o, CD_o)
 3. ``hoflow encode`` -> ``hoflow train flow`` for R4 (``--variant mar``) and R3
    (``--variant parallel``, sampled with 1 iteration); R1 (``--variant pose`` on
    ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so
@@ -192,7 +192,7 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                                       args.seed)],
            done=w / "vae" / "last.pt")
     vae = w / "vae" / "last.pt"
-    r.step("evaluate_vae", ["evaluate", "vae", "--checkpoint", str(vae), "--data", str(store),
+    r.step("evaluate_vae", ["evaluate-vae", "--checkpoint", str(vae), "--data", str(store),
                             "--out", str(w / "vae_eval.json"), "--force", *dev],
            done=w / "vae_eval.json")
     r.step("encode", ["encode", "--checkpoint", str(vae), "--data", str(store), "--force",

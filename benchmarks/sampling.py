@@ -21,106 +21,25 @@ x one-pass FLOPs (torch's FlopCounterMode on one MAR pass; paper preset: 1.03 GF
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
-from dataclasses import dataclass
 
 import torch
-from torch import nn
 
 from benchmarks.common import (Table, busy_warning, command_line, fmt, fmt_flops, machine_info,
                                matmul_peak, render_report, resolve_device, save_report, sync,
                                time_call)
-from hoflow.models.flow_config import get_flow_config
-from hoflow.models.mar import FlowModel
-from hoflow.sampling import sample_tokens
-from hoflow.sampling.fast import FastSampler
-from hoflow.sampling.reference import default_reference_solver, mardm_counts, \
-    reference_sample_tokens
+from benchmarks.sampler_variants import (LeverSampler, default_reference_solver, mardm_counts,
+                                         reference_sample_tokens)
+from benchmarks.sampling_models import make_inputs, random_model, seq_flops
+from hoflow.models.flow.mar import FlowModel
+from hoflow.sampling import FastSampler, sample_tokens
 from hoflow.sampling.schedule import mask_counts
 
 FAST = dict(solver="heun", steps=4, precision="bf16")     # the configuration we recommend
 # fast-path variants judged against the reference (speed and error) in the same run
 OURS_VARIANTS = (("bf16", "heun", 4), ("bf16", "heun", 5), ("bf16", "heun", 6),
                  ("bf16", "heun", 8), ("fp32", "heun", 4), ("fp32", "heun", 8))
-
-
-# =============================================================================================
-# Models and inputs
-# =============================================================================================
-
-
-def random_model(preset: str, device: torch.device, seed: int = 0, **overrides) -> FlowModel:
-    """A FlowModel with random weights for speed and solver-error measurements.
-
-    * zero-initialised Linear layers (AdaLN modulations, the head's output) get small random
-      values, so the velocity field is not identically zero;
-    * the head's time-embedding weights on frequencies above ~10 rad per unit τ are damped
-      (by (10/ω)²): DiT/SiT feed sin/cos(1000 τ ω_j) into the time MLP, and with random
-      weights those fast components make the field oscillate in τ, so that no solver
-      converges at its order — a trained flow's velocity is smooth in τ. Damping keeps the
-      random field smooth in τ, which makes the solver-error comparison meaningful.
-    """
-    torch.manual_seed(seed)
-    m = FlowModel(get_flow_config(preset, **overrides))
-    g = torch.Generator().manual_seed(seed + 1)
-    with torch.no_grad():
-        for mod in m.modules():
-            if isinstance(mod, nn.Linear) and not mod.weight.any():
-                mod.weight.copy_(torch.randn(mod.weight.shape, generator=g)
-                                 * (0.5 / mod.in_features ** 0.5))
-                mod.bias.copy_(0.02 * torch.randn(mod.bias.shape, generator=g))
-        half = m.head.time_embed // 2
-        omega = 1000.0 * torch.exp(-math.log(10000.0) * torch.arange(half) / half)
-        damp = torch.clamp(10.0 / omega, max=1.0) ** 2
-        w = m.head.time_mlp[0].weight                    # (W, time_embed): [cos | sin] inputs
-        w[:, :half] *= damp
-        w[:, half:2 * half] *= damp
-    return m.to(device).eval()
-
-
-@dataclass
-class Inputs:
-    e_text: torch.Tensor
-    e_bps: torch.Tensor
-    noise: torch.Tensor      # (B, L, D) fixed noise per position
-    orders: torch.Tensor     # (B, L) fixed priority orders
-
-
-def make_inputs(model: FlowModel, batch: int, device: torch.device, seed: int = 0) -> Inputs:
-    c = model.cfg
-    g = torch.Generator().manual_seed(seed)
-    return Inputs(torch.randn(batch, c.text_dim, generator=g).to(device),
-                  torch.rand(batch, c.bps_dim, generator=g).mul(0.1).to(device),
-                  torch.randn(batch, c.num_tokens, c.token_dim, generator=g),
-                  torch.argsort(torch.rand(batch, c.num_tokens, generator=g), dim=1))
-
-
-def backbone_pass_flops(model: FlowModel) -> int:
-    """FLOPs of one MAR pass over ONE sequence, counted by torch's FlopCounterMode (matmuls and
-    attention; the AdaLN modulation is computed once per sequence, not per token, which
-    ``FlowModel.flops`` does not model)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
-    c = model.cfg
-    dev = next(model.parameters()).device
-    with torch.no_grad(), FlopCounterMode(display=False) as fc:
-        model.mar(torch.zeros(1, c.num_tokens, c.token_dim, device=dev),
-                  torch.zeros(1, c.num_tokens, dtype=torch.bool, device=dev),
-                  torch.zeros(1, c.hidden, device=dev))
-    return int(fc.get_total_flops())
-
-
-_PASS_FLOPS: dict[int, int] = {}
-
-
-def seq_flops(model: FlowModel, head_rows: int, seq_passes: float, batch: int) -> float:
-    """FLOPs per sequence: head rows x head.flops_per_eval() + backbone passes x one-pass
-    FLOPs. ``seq_passes``: backbone passes over ONE sequence's rows (CFG: 2 per iteration)."""
-    if id(model) not in _PASS_FLOPS:
-        _PASS_FLOPS[id(model)] = backbone_pass_flops(model)
-    return model.head.flops_per_eval() * head_rows / batch + _PASS_FLOPS[id(model)] * seq_passes
 
 
 # =============================================================================================
@@ -132,7 +51,7 @@ class Bench:
     def __init__(self, args: argparse.Namespace, device: torch.device):
         self.args, self.device = args, device
         self.models: dict[str, FlowModel] = {}
-        self.samplers: dict[tuple, FastSampler] = {}
+        self.samplers: dict[tuple, FastSampler | LeverSampler] = {}
         self.peak: dict[str, float] = {}
 
     def model(self, preset: str) -> FlowModel:
@@ -140,14 +59,18 @@ class Bench:
             self.models[preset] = random_model(preset, self.device)
         return self.models[preset]
 
-    def sampler(self, preset: str, precision: str, **levers) -> FastSampler:
+    def sampler(self, preset: str, precision: str, **levers) -> FastSampler | LeverSampler:
+        """The production FastSampler without levers; a LeverSampler with some switched."""
         key = (preset, precision, tuple(sorted(levers.items())))
         if key not in self.samplers:
+            if not levers:
+                self.samplers[key] = FastSampler(self.model(preset), precision=precision)
+                return self.samplers[key]
             kw = dict(levers)
-            if levers and levers.get("fused", True) and not levers.get("compile") and \
+            if levers.get("fused", True) and not levers.get("compile") and \
                     "prepack" not in levers:           # share the base's fused weight copy
                 kw["fused_head"] = self.sampler(preset, precision).fused_head
-            self.samplers[key] = FastSampler(self.model(preset), precision=precision, **kw)
+            self.samplers[key] = LeverSampler(self.model(preset), precision=precision, **kw)
         return self.samplers[key]
 
     def time(self, fn, batch: int) -> float:
@@ -273,8 +196,8 @@ def reference_comparison(b: Bench, preset: str, T: int = 18, cfg: float = 1.5):
 def decoding(b: Bench, preset: str, vae_preset: str):
     """Small-preset sampling at batch 1 plus decoding with an Inter-VAE (builtin hand)."""
     from hoflow.config import get_vae_config
-    from hoflow.sampling.decode import decode_tokens
-    from hoflow.training.vae import build_vae
+    from hoflow.models.codec import decode_tokens
+    from hoflow.models.vae import build_vae
 
     m = b.model(preset)
     frames = 4 * m.cfg.num_tokens

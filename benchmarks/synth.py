@@ -3,7 +3,7 @@
     python -m benchmarks.synth [--num-objects 24] [--per-object 4] [--workers 2]
                                [--objects DIR] [--preview PNG] [--out benchmarks/results/synth.md]
 
-Runs :func:`hoflow.data.synth.synthesize` into a temporary folder (procedural objects cycling
+Runs :func:`hoflow.synth.synthesize` into a temporary folder (procedural objects cycling
 through the 12 families, or the meshes of ``--objects``) and reports sequences per second
 (wall clock of the whole run, including per-object setup and the per-process hand setup),
 the grasp-attempt rejection rate by reason, the quality-gate rejection rate and the quality
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "synth.md"))
     args = ap.parse_args(argv)
 
-    from hoflow.data.synth import synthesize
+    from hoflow.synth import synthesize
     from hoflow.utils.io import atomic_write_text
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:

@@ -131,10 +131,9 @@ def bench_vae(store_path: Path, preset: str, device: torch.device, args, bf16: b
               per_frame: bool) -> dict:
     from hoflow.config import get_vae_config
     from hoflow.data.store import Store
-    from hoflow.models.losses import vae_losses
+    from hoflow.models.vae import build_vae, vae_losses
     from hoflow.training.augment import RandomRotation
     from hoflow.training.hand_items import HandItems
-    from hoflow.training.vae import build_vae
 
     store = Store(store_path)
     model = build_vae(get_vae_config(preset, frames=store.frames)).to(device)
@@ -156,8 +155,8 @@ def bench_vae(store_path: Path, preset: str, device: torch.device, args, bf16: b
 
 def bench_flow(store_path: Path, preset: str, device: torch.device, args, bf16: bool) -> dict:
     from hoflow.data.store import Store
-    from hoflow.models.flow_config import get_flow_config
-    from hoflow.models.mar import FlowModel
+    from hoflow.config import get_flow_config
+    from hoflow.models.flow.mar import FlowModel
     from hoflow.training.flow import FlowItems, token_stats
 
     store = Store(store_path)

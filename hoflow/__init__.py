@@ -4,7 +4,7 @@ An implementation of HO-Flow (an interaction-aware temporal VAE plus a masked au
 transformer with a flow-matching head). See README.md.
 """
 
-__version__ = "0.1.0"
+from hoflow.version import __version__
 
 __all__ = ["__version__", "Pipeline"]
 

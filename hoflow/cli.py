@@ -1,13 +1,16 @@
 """The ``hoflow`` command.
 
-Each subcommand lives in ``hoflow/commands/<name>.py`` and defines::
+Each subcommand lives in ``hoflow/commands/<name>.py`` (``-`` spelt ``_``; its one-line help
+in :data:`COMMANDS`, so listing the commands imports none of them) and defines::
 
-    HELP = "one line for `hoflow --help`"
     EXAMPLES = "usage examples shown at the end of `hoflow <name> --help`"
     def configure(parser: argparse.ArgumentParser) -> None: ...   # add arguments
     def run(args: argparse.Namespace) -> int: ...                  # exit code
 
 Modules are imported only when their command runs, so ``hoflow --help`` stays fast (no torch).
+A command module only parses and checks its options and calls the library
+(``hoflow generate`` -> :func:`hoflow.pipeline.outputs.write_outputs`, ``hoflow data prepare``
+-> :func:`hoflow.data.prepare.prepare_store`, ...).
 
 Exit codes and messages (never a raw traceback unless asked for):
 
@@ -33,31 +36,32 @@ import time
 import traceback
 import warnings
 
-from hoflow import __version__
+from hoflow.version import __version__
 from hoflow.errors import HoflowError, Terminated, stage_of
 
 # name -> help line. The help text lives here (not in the module) so listing is import-free.
+# Hyphenated names live in commands/<name with '_'>.py (evaluate-vae -> evaluate_vae.py).
 COMMANDS: dict[str, str] = {
     "demo": "generate a motion on the embedded defaults and write a viewer page",
     "generate": "generate hand-object motion for your text prompt and object mesh",
     "view": "write a self-contained HTML viewer page for motion files",
     "render": "render a motion file to an mp4/gif video offscreen",
     "export": "export a motion file to animated glTF (.glb) or an OBJ sequence",
-    "evaluate": "compute interaction / diversity / reconstruction metrics",
+    "evaluate": "compute interaction / diversity metrics of motion files",
+    "evaluate-vae": "Inter-VAE reconstruction metrics on a store split",
     "data": "dataset tools: synthesize, prepare a sharded store, inspect",
     "train": "train the Inter-VAE or the flow model",
     "encode": "encode a data store into latent tokens with a trained VAE",
     "sample": "sample from a trained model on a data store split",
+    "bundle": "pack a flow checkpoint into a small inference-only one",
 }
+
+# old spellings -> the command that replaced them: one line naming it (exit 2), not a parse error
+RENAMED = {("evaluate", "vae"): "evaluate-vae"}
 
 
 def _load(name: str):
-    try:
-        return importlib.import_module(f"hoflow.commands.{name}")
-    except ModuleNotFoundError as e:
-        if e.name == f"hoflow.commands.{name}":
-            return None
-        raise
+    return importlib.import_module(f"hoflow.commands.{name.replace('-', '_')}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -85,10 +89,9 @@ def build_parser(name: str | None = None) -> argparse.ArgumentParser:
             continue
         mod = _load(cmd)
         p = sub.add_parser(cmd, help=help_line, description=help_line,
-                           epilog=getattr(mod, "EXAMPLES", None),
+                           epilog=mod.EXAMPLES,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        if mod is not None:
-            mod.configure(p)
+        mod.configure(p)
     return parser
 
 
@@ -154,21 +157,29 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"hoflow: warning{kind}: {text}", file=file or sys.stderr)
 
 
+def _check_renamed(words: list[str]) -> None:
+    """``words`` from the command name on: refuse an old spelling (:data:`RENAMED`)."""
+    new = RENAMED.get(tuple(words[:2]))
+    if new is not None:
+        old = " ".join(words[:2])
+        raise HoflowError(f"`hoflow {old}` is now `hoflow {new}` (same options; see "
+                          f"`hoflow {new} --help`; to name a folder {words[1]!r}, pass "
+                          f"./{words[1]})")
+
+
 def _main(argv: list[str], debug: bool) -> int:
     name = next((a for a in argv if not a.startswith("-")), None)
     name = name if name in COMMANDS else None
     command = name or "hoflow"
     try:
+        if name is not None:
+            _check_renamed(argv[argv.index(name):])
         parser = build_parser(name)
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 0
-        mod = _load(args.command)
-        if mod is None:
-            print(f"hoflow {args.command}: not built yet", file=sys.stderr)
-            return 0 if args.command == "demo" else 2
-        return int(mod.run(args) or 0)
+        return int(_load(args.command).run(args) or 0)
     except HoflowError as e:
         if debug:
             traceback.print_exc()

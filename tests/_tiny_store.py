@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.data.store import StoreWriter, record_from_sequence
-from hoflow.training.loop import TrainConfig
+from hoflow.config import TrainConfig
 
 F = 16   # frames: the tiny VAE preset's length (a multiple of 4)
 

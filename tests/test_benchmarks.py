@@ -49,7 +49,7 @@ def test_time_call_counts_and_report(tmp_path):
 # ------------------------------------------------------------------------------ sampling
 def test_sampling_head_rows_closed_form():
     from benchmarks.sampling import Bench, make_inputs, parse_args
-    from hoflow.sampling.reference import reference_sample_tokens
+    from benchmarks.sampler_variants import reference_sample_tokens
 
     b = Bench(parse_args(["--quick", "--warmup", "0", "--repeats", "1"]), torch.device("cpu"))
     b.peak = {"fp32": 1e9, "bf16": 1e9}

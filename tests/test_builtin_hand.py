@@ -305,15 +305,16 @@ def test_asset_derived_data_regenerates():
     """Weights, tips and limits recompute exactly from the stored mesh; the stored vertices
     lie on the generator's signed-distance surface."""
     from hoflow.hands import builtin_mesh as bm
+    from hoflow.hands.builtin_skeleton import design_skeleton, hand_sdf
     with np.load(ASSET_PATH) as z:
         a = {k: z[k] for k in z.files}
-    sk = bm.design_skeleton()
+    sk = design_skeleton()
     np.testing.assert_allclose(a["rest_joints"], sk["joints"], atol=1e-12)
     np.testing.assert_allclose(a["weights"], bm.skinning_weights(a["vertices"], a["faces"], sk),
                                atol=1e-9)
     np.testing.assert_array_equal(a["tip_vertex_ids"], bm.fingertip_vertices(a["vertices"], sk))
     np.testing.assert_allclose(a["joint_limits"], bm.joint_limits(sk), atol=1e-12)
-    assert np.abs(bm.hand_sdf(a["vertices"], sk)).max() < 5e-4
+    assert np.abs(hand_sdf(a["vertices"], sk)).max() < 5e-4
     np.testing.assert_allclose(a["weights"].sum(1), 1.0, atol=1e-9)
     assert (a["weights"] >= 0).all()
 

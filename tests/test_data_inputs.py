@@ -155,3 +155,23 @@ def test_signal_while_synth_workers_start_gives_no_worker_tracebacks(tmp_path, s
     while _group_alive(proc.pid) and time.time() < deadline:
         time.sleep(0.1)
     assert not _group_alive(proc.pid)    # no worker outlived the parent
+
+
+def test_prepare_store_is_a_library_call(motions, tmp_path, capsys):
+    from hoflow.data.prepare import PreparedStore, prepare_store
+    from hoflow.data.store import Store
+
+    out = tmp_path / "s"
+    done = prepare_store("synthetic", motions, out, frames=16, splits=["train"], bps=False,
+                         held_out_objects=0.0, progress=False)
+    assert isinstance(done, PreparedStore) and not done.already_complete
+    assert len(Store(out).split("train")) == 2 and done.summary().startswith("train 2 sequences")
+    assert "--splits train" in done.info["provenance"]["command"]
+    again = prepare_store("synthetic", motions, out, frames=16, splits=["train"], bps=False,
+                          held_out_objects=0.0, resume=True, progress=False)
+    assert again.already_complete and again.summary() == done.summary()
+    # the CLI says the same
+    assert main(["data", "prepare", "--dataset", "synthetic", "--root", str(motions), "--out",
+                 str(out), "--frames", "16", "--splits", "train", "--no-bps",
+                 "--held-out-objects", "0", "--resume"]) == 0
+    assert "already complete (train 2 sequences" in capsys.readouterr().out

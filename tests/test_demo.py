@@ -56,3 +56,20 @@ def test_bundled_pipeline_is_seeded_and_batched(tmp_path):
     R = a[0][0].object_pose[:, :3, :3]
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.tile(np.eye(3), (160, 1, 1)),
                                atol=1e-4)
+
+
+def test_generate_to_writes_what_generate_many_returns(tmp_path):
+    """`Pipeline.generate_to`: the library call behind generate / demo / sample."""
+    from hoflow.commands.demo import builtin_object
+
+    pipe = Pipeline.from_pretrained("small", device="cpu")
+    obj = builtin_object("box")
+    run = pipe.generate_to([("lift the box", obj)], tmp_path / "o", num_samples=2, seed=3,
+                           steps=2, metrics=False, view=False, progress=False)
+    assert [f.name for f in run.files] == [f"lift_the_box_{obj.name}_{k}.npz" for k in (0, 1)]
+    assert run.metrics is None and run.viewer is None
+    ref = pipe.generate_many([("lift the box", obj)], num_samples=2, seed=3, iterations=2)[0]
+    for f, s in zip(run.files, ref):
+        got = Sequence.load(f)
+        np.testing.assert_array_equal(got.object_pose, s.object_pose)
+        np.testing.assert_array_equal(got.hands["right"].hand_pose, s.hands["right"].hand_pose)

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from hoflow.cli import main
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.data.store import Store, StoreWriter, record_from_sequence
-from hoflow.training.loop import TrainConfig
+from hoflow.config import TrainConfig
 
 F = 16
 
@@ -96,7 +96,7 @@ def test_chain_tiny(store):
     np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.tile(np.eye(3), (F, 1, 1)),
                                atol=1e-4)
 
-    # the CLI around it: generate, refuse to overwrite, evaluate vae, sample
+    # the CLI around it: generate, refuse to overwrite, evaluate-vae, sample
     out = store / "gen"
     args = ["generate", "--checkpoint", str(store / "flow" / "last.pt"), "--text",
             "lift the box", "--object", str(store / "box.obj"), "--out", str(out),
@@ -107,7 +107,7 @@ def test_chain_tiny(store):
     assert (out / "metrics.json").is_file()
     assert main(args) == 2                                   # exists, no --force
     assert main(args + ["--force"]) == 0
-    assert main(["evaluate", "vae", "--checkpoint", str(store / "vae" / "last.pt"),
+    assert main(["evaluate-vae", "--checkpoint", str(store / "vae" / "last.pt"),
                  "--data", str(data), "--out", str(store / "vae_eval.json")]) == 0
     assert main(["sample", "--checkpoint", str(store / "flow" / "last.pt"), "--data",
                  str(data), "--out", str(store / "samples"), "--num-samples", "1",
@@ -126,7 +126,7 @@ def test_generate_rejects_bad_input(store, tmp_path, capsys):
     bad = tmp_path / "p.csv"
     bad.write_text("text,mesh\nlift the box,%s\n,%s\nlift it,nope.obj\n" % (
         store / "box.obj", store / "box.obj"))
-    from hoflow.commands.generate import read_prompt_file
+    from hoflow.commands._prompts import read_prompt_file
     from hoflow.errors import InputError
     with pytest.raises(InputError, match="row 3"):
         read_prompt_file(str(bad), skip_bad=False)
@@ -140,8 +140,8 @@ def test_ablation_variants_pose_and_parallel(store):
     """R1 (pose-space tokens, no VAE) and R3 (parallel) run through the same code paths."""
     from hoflow.pipeline import Pipeline
     from hoflow.training.flow import train_flow
-    from hoflow.training.pose_tokens import (FRAME_DIM, decode_pose_tokens, encode_pose_store,
-                                             pose_targets)
+    from hoflow.models.codec import FRAME_DIM, decode_pose_tokens, pose_targets
+    from hoflow.training.pose_tokens import encode_pose_store
 
     data = store / "store"
     shapes = encode_pose_store(data, force=True, progress=False)
@@ -162,6 +162,12 @@ def test_ablation_variants_pose_and_parallel(store):
     seq = Pipeline.from_pretrained(store / "r1" / "last.pt").generate(
         "lift the box", str(store / "box.obj"))[0]
     assert seq.num_frames == F and seq.hands["right"].hand_pose.shape == (F, 45)
+    # a pose run that was given a VAE anyway still decodes its tokens as poses
+    train_flow(data, store / "vae" / "last.pt", store / "r1v", "tiny", train=_tc(4),
+               overrides={"variant": "pose"}, progress=False)
+    seq_v = Pipeline.from_pretrained(store / "r1v" / "last.pt").generate(
+        "lift the box", str(store / "box.obj"))[0]
+    assert seq_v.num_frames == F and seq_v.hands["right"].hand_pose.shape == (F, 45)
     train_flow(data, store / "vae" / "last.pt", store / "r3", "tiny", train=_tc(4),
                overrides={"variant": "parallel"}, progress=False)
     pipe = Pipeline.from_pretrained(store / "r3" / "last.pt")

@@ -120,17 +120,28 @@ def test_help_documents_both_protocols(capsys):
     assert "exact" in h and "latenthoi" in h and "shell" in h and "4.5 mm" in h
 
 
-def test_vae_mode_dispatch(capsys, monkeypatch):
-    import types
+def test_vae_evaluation_is_its_own_command(capsys, monkeypatch, tmp_path):
+    import hoflow.commands.evaluate_vae as cmd
 
-    import hoflow.commands.evaluate as cmd
-    monkeypatch.setattr(cmd, "_vae_module", lambda: None)
-    assert main(["evaluate", "vae"]) == 2
-    assert "not built yet" in capsys.readouterr().out
+    # the old positional mode switch: one line naming the new command, exit 2, before parsing
+    for argv in (["evaluate", "vae"], ["evaluate", "vae", "--checkpoint", "c.pt", "--data", "d"],
+                 ["evaluate", "vae", "--help"]):
+        assert main(argv) == 2
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "`hoflow evaluate-vae`" in lines[0], lines
     seen = {}
-    fake = types.SimpleNamespace(run=lambda args: seen.setdefault("paths", args.paths) and 0)
-    monkeypatch.setattr(cmd, "_vae_module", lambda: fake)
-    assert main(["evaluate", "vae"]) == 0 and seen["paths"] == ["vae"]
+    monkeypatch.setattr(cmd, "run", lambda args: seen.setdefault("args", args) and 0)
+    assert main(["evaluate-vae", "--checkpoint", "c.pt", "--data", "d", "--max-items", "3"]) == 0
+    a = seen["args"]
+    assert (a.checkpoint, a.data, a.split, a.max_items, a.batch_size) == (
+        "c.pt", "d", "test", 3, 16)
+    with pytest.raises(SystemExit) as e:         # both are required
+        main(["evaluate-vae", "--data", "d"])
+    assert e.value.code == 2 and "--checkpoint" in capsys.readouterr().err
+    # a folder that happens to be called vae is still evaluated as motion files via ./vae
+    (tmp_path / "vae").mkdir()
+    assert main(["evaluate", str(tmp_path / "vae")]) == 2     # no motion files in it
+    assert "evaluate-vae" not in capsys.readouterr().err
 
 
 def test_missing_hand_model_is_an_input_error():

@@ -1,15 +1,17 @@
-"""The fast sampling path (hoflow.sampling.fast) against the plain sample_tokens: the fused
-head is the same function, fp32 agrees to rounding, bf16 within a stated tolerance, and the
-lever switches (two-pass CFG, host syncs) change nothing but speed."""
+"""The production sampler (hoflow.sampling.FastSampler) against the plain sample_tokens: the
+fused head is the same function, fp32 agrees to rounding, bf16 within a stated tolerance; the
+benchmarks' lever switches (benchmarks/sampler_variants.py: two-pass CFG, host syncs) change
+nothing but speed, and with every lever at its default they run exactly FastSampler."""
 
 import pytest
 import torch
 from torch import nn
 
-from hoflow.models.flow_config import get_flow_config
-from hoflow.models.mar import FlowModel
-from hoflow.sampling import sample_tokens
-from hoflow.sampling.fast import FastSampler, FusedHeadVelocity, fast_sample_tokens
+from hoflow.config import get_flow_config
+from benchmarks.sampler_variants import LeverSampler
+from hoflow.models.flow.mar import FlowModel
+from hoflow.sampling import FastSampler, sample_tokens
+from hoflow.sampling.fused_head import FusedHeadVelocity
 
 
 def _model(**over):
@@ -75,12 +77,12 @@ def test_fast_fp32_matches_sample_tokens(solver, steps):
     e_t, e_b, noise, orders = _inputs(m)
     kw = dict(iterations=4, cfg=1.5, solver=solver, steps=steps, noise=noise, orders=orders)
     ref = sample_tokens(m, e_t, e_b, **kw)
-    out = fast_sample_tokens(m, e_t, e_b, precision="fp32", **kw)
+    out = FastSampler(m, precision="fp32").sample(e_t, e_b, **kw)
     assert out.head_rows == ref.head_rows
     assert _rel_rms(out.tokens, ref.tokens) < 1e-4
     # levers switched off give the same tokens (two-pass CFG, a host read per evaluation)
-    slow = FastSampler(m, precision="fp32", fused=False, cfg_batched=False,
-                       host_sync=True).sample(e_t, e_b, **kw)
+    slow = LeverSampler(m, precision="fp32", fused=False, cfg_batched=False,
+                        host_sync=True).sample(e_t, e_b, **kw)
     assert _rel_rms(slow.tokens, ref.tokens) < 1e-4
 
 
@@ -113,6 +115,8 @@ def test_bad_precision_is_input_error():
     from hoflow.errors import InputError
     with pytest.raises(InputError, match="precision"):
         FastSampler(_model(), precision="int8")
+    with pytest.raises(InputError, match="backbone-precision"):
+        LeverSampler(_model(), precision="bf16", backbone_precision="int8")
 
 
 @pytest.mark.parametrize("prepack", [False, True])
@@ -140,7 +144,42 @@ def test_backbone_precision_override():
     e_t, e_b, noise, orders = _inputs(m, B=2, seed=6)
     kw = dict(iterations=4, cfg=1.5, solver="heun", steps=2, noise=noise, orders=orders)
     ref = FastSampler(m, precision="fp32").sample(e_t, e_b, **kw).tokens
-    mixed = FastSampler(m, precision="bf16", backbone_precision="fp32").sample(e_t, e_b, **kw)
+    mixed = LeverSampler(m, precision="bf16", backbone_precision="fp32").sample(e_t, e_b, **kw)
     allbf = FastSampler(m, precision="bf16").sample(e_t, e_b, **kw).tokens
     assert _rel_rms(mixed.tokens, ref) < 0.05
     assert not torch.equal(mixed.tokens, allbf)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("cfg", [1.0, 1.5])
+def test_lever_sampler_defaults_are_the_production_sampler(precision, cfg):
+    """Every lever at its default runs exactly FastSampler (bit-identical tokens, same work),
+    so the benchmarks' lever table is measured against the path the pipeline runs."""
+    m = _model()
+    e_t, e_b, noise, orders = _inputs(m, B=2, seed=7)
+    kw = dict(iterations=4, cfg=cfg, solver="heun", steps=3, noise=noise, orders=orders)
+    prod = FastSampler(m, precision=precision).sample(e_t, e_b, **kw)
+    lever = LeverSampler(m, precision=precision).sample(e_t, e_b, **kw)
+    assert torch.equal(prod.tokens, lever.tokens)
+    assert (prod.head_rows, prod.backbone_passes, prod.iterations) == \
+        (lever.head_rows, lever.backbone_passes, lever.iterations)
+
+
+def test_sample_tokens_velocity_override_is_used():
+    """``velocity=`` replaces the head's velocity (FastSampler passes its fused head this way);
+    the model's own velocity passed explicitly gives the default result bit for bit."""
+    m = _model()
+    e_t, e_b, noise, orders = _inputs(m, B=2, seed=8)
+    kw = dict(iterations=3, cfg=1.5, solver="euler", steps=2, noise=noise, orders=orders)
+    ref = sample_tokens(m, e_t, e_b, **kw)
+    same = sample_tokens(m, e_t, e_b, velocity=m.head.velocity, **kw)
+    assert torch.equal(ref.tokens, same.tokens)
+    calls = []
+
+    def zero(x, tau, cond):
+        calls.append(x.shape[0])
+        return torch.zeros_like(x)
+    out = sample_tokens(m, e_t, e_b, velocity=zero, **kw)
+    assert calls and out.head_rows == ref.head_rows
+    # zero velocity: every token is its starting noise
+    torch.testing.assert_close(out.tokens, noise, rtol=0, atol=0)

@@ -6,11 +6,11 @@ import math
 import pytest
 import torch
 
-from hoflow.models.conditioning import ConditionEmbedding, HashTextEncoder, get_text_encoder
-from hoflow.models.flow_config import get_flow_config
-from hoflow.models.flow_head import FlowHead
-from hoflow.models.mar import FlowModel
-from hoflow.models.masking import bert_corrupt, sample_train_mask
+from hoflow.models.flow.conditioning import ConditionEmbedding, HashTextEncoder, get_text_encoder
+from hoflow.config import get_flow_config
+from hoflow.models.flow.head import FlowHead
+from hoflow.models.flow.mar import FlowModel
+from hoflow.models.flow.masking import bert_corrupt, sample_train_mask
 from hoflow.sampling import integrate, mask_counts, sample_tokens
 from hoflow.sampling.schedule import guidance_weights
 
@@ -183,7 +183,7 @@ def test_overfit_one_latent_sequence_reproduces_it():
 
 
 def test_reference_mardm_sampler_equals_fast_sampler_on_its_schedule():
-    from hoflow.sampling.reference import mardm_counts, reference_sample_tokens
+    from benchmarks.sampler_variants import mardm_counts, reference_sample_tokens
 
     m = _tiny_model(3)
     g = torch.Generator().manual_seed(4)

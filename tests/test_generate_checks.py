@@ -272,3 +272,32 @@ def test_hand_models_load_before_sampling(monkeypatch, box, tmp_path, capsys):
     assert "Traceback" not in capsys.readouterr().err
     assert pipe.calls == [] and not (tmp_path / "o").exists()
 
+
+
+# --------------------------------------------------------------------------- the library call
+
+def test_write_outputs_is_a_library_call_with_a_typed_result(box, tmp_path, monkeypatch):
+    """The output writing behind generate / demo / sample takes plain keyword options."""
+    from hoflow.metrics import evaluate as ev
+    from hoflow.pipeline.outputs import GenerationRun, output_paths, write_outputs
+
+    monkeypatch.setattr(ev.SequenceEvaluator, "evaluate", lambda self, seq: (
+        {"CR": 0.1, "ID": 0.2, "IV": 0.3, "Phy": 0.5}, None))
+    pipe, out = FakePipe(), tmp_path / "o"
+    run = write_outputs(pipe, [("lift the box", str(box))], out, num_samples=2, seed=5,
+                        steps=3, ode_steps=2, view=False, progress=False)
+    assert isinstance(run, GenerationRun)
+    assert [f.name for f in run.files] == ["lift_the_box_box_0.npz", "lift_the_box_box_1.npz"]
+    assert run.sequences == 2 and run.viewer is None and run.failed == []
+    assert [r["file"] for r in run.metrics] == [f.name for f in run.files]
+    (requests, k, kw), = pipe.calls
+    assert k == 2 and (kw["iterations"], kw["steps"]) == (3, 2)
+    from hoflow.data.sequence import Sequence
+    assert Sequence.load(run.files[1]).metadata["seed"] == 5
+    summary = json.loads((out / "metrics.json").read_text())
+    assert summary == json.loads(json.dumps(run.summary()))
+    assert not (out / "index.html").exists()
+    # the planned names are what the command checks before loading the model
+    assert output_paths(out, ["lift_the_box_box"], 2, view=False, force=True) == [run.files]
+    with pytest.raises(Exception, match="--force"):
+        write_outputs(pipe, [("lift the box", str(box))], out, num_samples=2, view=False)

@@ -12,7 +12,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from hoflow.config import get_vae_config
 from hoflow.models.features import point_affine, point_features
-from hoflow.models.pointnet2 import (GroupingCache, PointNet2Encoder, ball_query,
+from hoflow.models.vae.pointnet2 import (GroupingCache, PointNet2Encoder, ball_query,
                                      compute_grouping, farthest_point_sample)
 
 

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from hoflow.data import preprocess as P
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
+from hoflow.hands.mano_arrays import MANO_REST_J0, expand_pca, mano_pca_basis
 from tests.test_sequence import cube, make_seq
 
 
@@ -49,7 +50,7 @@ def test_integer_ratio_takes_frames_as_phase_shifted_copies():
         assert np.array_equal(c.object_pose, seq.object_pose[i::6])
         assert np.array_equal(c.hands["left"].hand_pose, seq.hands["left"].hand_pose[i::6])
     assert len(P.resample(seq, 20.0, all_phases=False)) == 1
-    assert seq.with_fps(60.0).num_frames == 10
+    assert P.with_fps(seq, 60.0).num_frames == 10
 
 
 def test_fractional_ratio_slerps_rotations_exactly_for_constant_spin():
@@ -81,7 +82,7 @@ def test_pad_repeats_last_frame_and_truncates():
 
 def _hand_point_world(h, p, side):
     """Closed form: a point p on the rest hand, rotated about J0 by global_orient, plus transl."""
-    j0 = h.rest_wrist if h.rest_wrist is not None else P.MANO_REST_J0[side]
+    j0 = h.rest_wrist if h.rest_wrist is not None else MANO_REST_J0[side]
     return Rotation.from_rotvec(h.global_orient.astype(np.float64)).apply(p - j0) + j0 + h.transl
 
 
@@ -116,10 +117,10 @@ def test_expand_pca_matches_manual_sum(monkeypatch):
     rng = np.random.default_rng(0)
     comps, mean, c = rng.normal(size=(45, 45)), rng.normal(size=45), rng.normal(size=(4, 24))
     ref = mean + sum(c[:, [k]] * comps[k] for k in range(24))
-    np.testing.assert_allclose(P.expand_pca(c, comps, mean), ref, atol=1e-10)
+    np.testing.assert_allclose(expand_pca(c, comps, mean), ref, atol=1e-10)
     monkeypatch.delenv("HOFLOW_MANO_DIR", raising=False)
     with pytest.raises(InputError, match="dexycb: MANO model: expected HOFLOW_MANO_DIR"):
-        P.mano_pca_basis("right", needed_by="dexycb")
+        mano_pca_basis("right", needed_by="dexycb")
 
 
 @pytest.mark.skipif(importlib.util.find_spec("hoflow.hands.mirror") is None,

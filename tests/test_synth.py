@@ -17,9 +17,9 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from hoflow.data.sequence import Sequence
-from hoflow.data.synth.objects import FAMILIES, load_object_folder, make_object
-from hoflow.data.synth.prompts import INTENTS, make_prompt
-from hoflow.data.synth.trajectory import keyframe_path, min_jerk, rigid
+from hoflow.synth.objects import FAMILIES, load_object_folder, make_object
+from hoflow.synth.prompts import INTENTS, make_prompt
+from hoflow.synth.trajectory import keyframe_path, min_jerk, rigid
 from hoflow.errors import InputError
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -112,7 +112,7 @@ def test_prompts_contain_the_object_and_are_seeded():
 
 @pytest.fixture(scope="module")
 def grasp_hand():
-    from hoflow.data.synth.grasp import GraspHand
+    from hoflow.synth.grasp_hand import GraspHand
     from hoflow.hands import load_hand
     return GraspHand(load_hand("builtin", side="right"))
 
@@ -127,7 +127,9 @@ def one_thread():
 
 
 def test_grasp_is_deterministic_and_valid(grasp_hand, one_thread):
-    from hoflow.data.synth.grasp import FINGERS, MAX_PENETRATION, GraspSampler
+    from hoflow.synth.gates import MAX_PENETRATION
+    from hoflow.synth.grasp import GraspSampler
+    from hoflow.synth.grasp_hand import FINGERS
     obj = make_object("bottle", np.random.default_rng([0, 9]))
     sampler = GraspSampler(grasp_hand, obj.vertices, obj.faces)
     g1, _ = sampler.sample(np.random.default_rng(5), 60)
@@ -227,7 +229,7 @@ def test_generated_sequences_pass_gates_independently(synth_run):
 def test_trajectories_for_every_intent(intent):
     """Planner only (no hand): support-plane start, 15-30 cm approach, attachment while
     holding, the object never under the table, 'place' puts it back and lets go."""
-    from hoflow.data.synth.trajectory import plan_trajectory
+    from hoflow.synth.trajectory import plan_trajectory
     table = 0.5
     O0 = rigid(Rotation.from_rotvec([0, 0, 0.7]).as_matrix(), np.array([0.02, -0.01, table + 0.05]))
     G = rigid(Rotation.from_rotvec([1.2, 0.1, -0.4]).as_matrix(), np.array([0.0, 0.0, 0.12]))
@@ -254,11 +256,11 @@ def test_trajectories_for_every_intent(intent):
 
 def test_quality_gates_reject_penetration_and_missing_contact():
     """The gates can fail: a 'hand' (small sphere) sunk 8 mm into a box, or hovering 2 cm away."""
-    from hoflow.data.synth.generate import _gate_protocol, quality_gates
+    from hoflow.synth.gates import gate_protocol, quality_gates
     from hoflow.metrics.contact import ObjectEvaluator
     box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
-    ev = ObjectEvaluator(box.vertices, box.faces, protocol=_gate_protocol())
+    ev = ObjectEvaluator(box.vertices, box.faces, protocol=gate_protocol())
     n = 4
     pose = np.tile(np.eye(4), (n, 1, 1))
     pose[:, 2, 3] = 0.55

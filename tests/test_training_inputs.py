@@ -1,4 +1,4 @@
-"""Bad input to `hoflow train / sample / evaluate vae` and bad checkpoints: one line naming the
+"""Bad input to `hoflow train / sample / evaluate-vae` and bad checkpoints: one line naming the
 option (or file), exit 2, nothing written, and the options are checked before any data or model
 is read (a missing --data / --checkpoint would otherwise be the error reported)."""
 
@@ -157,7 +157,7 @@ class _Marker:
 ])
 def test_refused_checkpoints_say_why_in_plain_words(tmp_path, content, needle):
     from hoflow.errors import InputError
-    from hoflow.training.checkpoint import load_checkpoint
+    from hoflow.checkpoints import load_checkpoint
 
     path, marker = tmp_path / "x.pt", tmp_path / "code_ran"
     if content is None:
@@ -192,7 +192,7 @@ def test_sample_encode_and_evaluate_vae_options(store, capsys):
     assert main(["encode", "--checkpoint", "/nonexistent.pt", "--data", str(store),
                  "--splits", "bogus"]) == 2   # the split is checked before the VAE is read
     _one_line_error(capsys, "split", "'bogus'")
-    ev = ["evaluate", "vae", "--checkpoint", "/nonexistent.pt", "--data", str(store)]
+    ev = ["evaluate-vae", "--checkpoint", "/nonexistent.pt", "--data", str(store)]
     for extra, needle in ((["--max-items", "0"], "--max-items"),
                           (["--batch-size", "0"], "--batch-size")):
         assert main(ev + extra) == 2
@@ -229,7 +229,7 @@ def test_flow_config_round_trip_and_strict_loading():
     import dataclasses
 
     from hoflow.errors import InputError
-    from hoflow.models.flow_config import FLOW_PRESETS, FlowConfig, get_flow_config
+    from hoflow.config import FLOW_PRESETS, FlowConfig, get_flow_config
 
     for name in FLOW_PRESETS:
         cfg = get_flow_config(name)

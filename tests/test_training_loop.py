@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from hoflow.errors import InputError, OutputExistsError
-from hoflow.training.checkpoint import load_checkpoint, save_checkpoint
+from hoflow.checkpoints import load_checkpoint, save_checkpoint
 from hoflow.training.distributed import GlobalBatchSampler
 from hoflow.training.optim import EMA, warmup_cosine
 

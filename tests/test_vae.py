@@ -17,7 +17,7 @@ from hoflow.errors import InputError
 from hoflow.hands.mano import MANO
 from hoflow.models import InterVAE, kl_to_standard_normal, vae_losses
 from hoflow.models.features import params_from_targets
-from hoflow.models.losses import masked_l1
+from hoflow.models.vae.losses import masked_l1
 from hoflow.rotations import axis_angle_to_matrix, make_rigid
 
 

@@ -1,27 +1,50 @@
-"""Training options shared by ``hoflow train vae`` and ``hoflow train flow``."""
+"""Training options shared by ``hoflow train vae`` and ``hoflow train flow``.
+
+The optimisation options are built from :class:`hoflow.config.TrainConfig`: their names from
+:data:`hoflow.config.OPTION_NAMES`, their defaults from ``TrainConfig.for_stage(stage)``, so a
+default lives in one place and ``--help`` shows it."""
 
 from __future__ import annotations
 
 import argparse
+import typing
+
+from hoflow.config import OPTION_NAMES, TrainConfig
 from hoflow.utils.options import parse_key_values
 
+# help text of each TrainConfig option, in --help order (each line gets "(default ...)")
+_HELP = {
+    "max_steps": "optimisation steps",
+    "batch_size": "global batch",
+    "lr": "peak learning rate",
+    "min_lr": "final lr",
+    "warmup_steps": "linear warm-up steps",
+    "ema_decay": "EMA decay, warmed up",
+    "grad_clip": "gradient-norm clip, 0 disables",
+    "bf16": "bfloat16 autocast (AMX / tensor cores)",
+    "device": "auto | cpu | cuda (torchrun sets ranks)",
+    "seed": "initial weights, batch order, augmentation",
+    "ckpt_every": "steps between checkpoints",
+    "log_every": "steps between log rows",
+}
 
-def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> None:
+
+def add_training_args(p: argparse.ArgumentParser, stage: str) -> None:
+    """Add the options of ``hoflow train STAGE`` (defaults: ``TrainConfig.for_stage``)."""
+    defaults = TrainConfig.for_stage(stage)
+    types = typing.get_type_hints(TrainConfig)   # int / float / bool / str
     p.add_argument("--data", required=True, help="a data store (hoflow data prepare)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, logs)")
     p.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
-    p.add_argument("--max-steps", type=int, default=10000)
-    p.add_argument("--batch-size", type=int, default=32, help="global batch (default 32)")
-    p.add_argument("--lr", type=float, default=lr, help=f"peak learning rate (default {lr})")
-    p.add_argument("--min-lr", type=float, default=min_lr, help=f"final lr (default {min_lr})")
-    p.add_argument("--warmup", type=int, default=500, help="linear warm-up steps")
-    p.add_argument("--ema", type=float, default=0.9999, help="EMA decay (warmed up)")
-    p.add_argument("--grad-clip", type=float, default=1.0)
-    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast (AMX / tensor cores)")
-    p.add_argument("--device", default="auto", help="auto | cpu | cuda (torchrun sets ranks)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ckpt-every", type=int, default=500)
-    p.add_argument("--log-every", type=int, default=10)
+    for name, text in _HELP.items():
+        opt, default = OPTION_NAMES[name], getattr(defaults, name)
+        if types[name] is bool:   # a switch: on when given
+            p.add_argument(opt, dest=name, action="store_true", default=default,
+                           help=text + (" (default on)" if default else ""))
+            continue
+        p.add_argument(opt, dest=name, type=types[name], default=default,
+                       metavar=opt.lstrip("-").upper().replace("-", "_"),
+                       help=f"{text} (default %(default)s)")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights "
                    "(pre-train -> fine-tune)")
     p.add_argument("--resume", action="store_true", help="continue OUT/last.pt exactly (with "
@@ -35,15 +58,10 @@ def add_training_args(p: argparse.ArgumentParser, lr: float, min_lr: float) -> N
     p.add_argument("--no-progress", action="store_true")
 
 
-def train_config(args: argparse.Namespace):
-    """The :class:`~hoflow.training.loop.TrainConfig` of the parsed options (unvalidated:
-    call ``.validate()``)."""
-    from hoflow.training.loop import TrainConfig
-
-    return TrainConfig(max_steps=args.max_steps, batch_size=args.batch_size, lr=args.lr,
-                       min_lr=args.min_lr, warmup_steps=args.warmup, ema_decay=args.ema,
-                       grad_clip=args.grad_clip, bf16=args.bf16, device=args.device,
-                       seed=args.seed, ckpt_every=args.ckpt_every, log_every=args.log_every)
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`~hoflow.config.TrainConfig` of the parsed options (unvalidated: call
+    ``.validate()``); settings without an option keep the stage's defaults."""
+    return TrainConfig.for_stage(args.stage, **{name: getattr(args, name) for name in _HELP})
 
 
 def parse_overrides(items: list[str]) -> dict:

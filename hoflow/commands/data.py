@@ -1,8 +1,8 @@
-"""``hoflow data``: dataset tools. Each subcommand lives with the code it drives:
+"""``hoflow data``: dataset tools, one module per subcommand:
 
-* ``synth``   -> :mod:`hoflow.data.synth.cli`  (synthetic GraspXL-like sequences)
-* ``prepare`` -> :mod:`hoflow.data.prepare`    (convert a dataset into a sharded store)
-* ``inspect`` -> :mod:`hoflow.data.inspect`    (summarise a store or motion files)
+* ``synth``   -> :mod:`hoflow.commands.data_synth`    (synthetic GraspXL-like sequences)
+* ``prepare`` -> :mod:`hoflow.commands.data_prepare`  (convert a dataset into a sharded store)
+* ``inspect`` -> :mod:`hoflow.commands.data_inspect`  (summarise a store or motion files)
 """
 
 from __future__ import annotations
@@ -18,35 +18,27 @@ EXAMPLES = """examples:
 """
 
 SUBCOMMANDS = {
-    "synth": ("hoflow.data.synth.cli", "generate synthetic GraspXL-like manipulation sequences"),
-    "prepare": ("hoflow.data.prepare", "convert a dataset once into a sharded memory-mapped store"),
-    "inspect": ("hoflow.data.inspect", "summarise a data store or motion files"),
+    "synth": "generate synthetic GraspXL-like manipulation sequences",
+    "prepare": "convert a dataset once into a sharded memory-mapped store",
+    "inspect": "summarise a data store or motion files",
 }
+
+
+def _module(name: str):
+    return importlib.import_module(f"hoflow.commands.data_{name}")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="data_command", metavar="<subcommand>")
-    for name, (modname, help_line) in SUBCOMMANDS.items():
-        try:
-            mod = importlib.import_module(modname)
-        except ModuleNotFoundError as e:
-            if e.name is None or not modname.startswith(e.name):
-                raise
-            mod = None
-        p = sub.add_parser(name, help=help_line, description=help_line,
-                           epilog=getattr(mod, "EXAMPLES", None),
+    for name, help_line in SUBCOMMANDS.items():
+        mod = _module(name)
+        p = sub.add_parser(name, help=help_line, description=help_line, epilog=mod.EXAMPLES,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        if mod is not None:
-            mod.configure(p)
-        p.set_defaults(_data_module=mod, _data_name=name)
+        mod.configure(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    mod = getattr(args, "_data_module", None)
-    if getattr(args, "data_command", None) is None:
+    if args.data_command is None:
         print("usage: hoflow data {synth,prepare,inspect} ...  (see hoflow data --help)")
         return 2
-    if mod is None:
-        print(f"hoflow data {args._data_name}: not built yet")
-        return 2
-    return int(mod.run(args) or 0)
+    return int(_module(args.data_command).run(args) or 0)

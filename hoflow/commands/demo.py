@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from hoflow.commands.generate import (add_sampling_args, check_checkpoint, check_hand,
-                                     check_outputs, generate_and_write)
+                                     check_outputs, output_options)
 from hoflow.errors import InputError, stage
 from hoflow.utils.io import check_output_dir
 
@@ -36,7 +36,7 @@ def builtin_object(family: str = "mug", seed: int = 0):
     import numpy as np
 
     from hoflow.data.sequence import ObjectInfo
-    from hoflow.data.synth.objects import make_object
+    from hoflow.synth.objects import make_object
 
     o = make_object(family, np.random.default_rng([seed, 7]))
     return ObjectInfo.from_mesh(o.name, o.vertices.astype(np.float32), o.faces, seed=seed)
@@ -55,15 +55,16 @@ def run(args: argparse.Namespace) -> int:
         check_outputs(Path(args.out), names, args)
     with stage("loading the model"):
         from hoflow.pipeline import Pipeline
+        from hoflow.pipeline.outputs import write_outputs
         pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device,
                                         mano_dir=args.mano_dir)
-    summary = generate_and_write(pipe, [(args.text.strip(), obj)], Path(args.out), args,
-                                 names=names)
-    print(f"demo: {summary['sequences']} sample(s) of '{args.text}' in "
-          f"{time.perf_counter() - t0:.1f} s (sampling {summary['seconds_per_sequence']:.2f} s "
+    done = write_outputs(pipe, [(args.text.strip(), obj)], args.out, names=names,
+                         **output_options(args))
+    print(f"demo: {done.sequences} sample(s) of '{args.text}' in "
+          f"{time.perf_counter() - t0:.1f} s (sampling {done.seconds_per_sequence:.2f} s "
           f"per sequence)")
-    for f in summary["files"]:
+    for f in done.files:
         print(f"  motion file: {f}")
-    if "viewer" in summary:
-        print(f"  viewer page: {Path(summary['viewer']).resolve()}")
+    if done.viewer is not None:
+        print(f"  viewer page: {done.viewer.resolve()}")
     return 0

@@ -26,7 +26,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hoflow.errors import InputError
-    from hoflow.training.distributed import resolve_device
+    from hoflow.utils.device import resolve_device
     from hoflow.training.pose_tokens import encode_pose_store
     from hoflow.training.vae import encode_store, load_vae
 
@@ -44,8 +44,6 @@ def run(args: argparse.Namespace) -> int:
         shapes = encode_pose_store(args.data, splits, args.batch_size, args.force,
                                    progress=not args.no_progress)
     else:
-        if not args.checkpoint:
-            raise InputError("--checkpoint", None, "a VAE checkpoint (or --pose)")
         dev = resolve_device(args.device)
         model = load_vae(args.checkpoint, device=dev, mano_dir=args.mano_dir)
         shapes = encode_store(model, args.data, splits, args.batch_size, dev, args.force,

@@ -1,14 +1,12 @@
 """``hoflow evaluate``: interaction / diversity metrics of motion files (.npz).
 
-``hoflow evaluate vae --checkpoint ...`` is reserved for the VAE reconstruction evaluation in
-:mod:`hoflow.training.evaluate_vae` (its ``configure(parser)``, if defined, adds its options to
-this parser; its ``run(args)`` runs it).
+(The VAE's reconstruction metrics are ``hoflow evaluate-vae``; the CLI answers the old
+``hoflow evaluate vae ...`` with a line naming it.)
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import sys
 
@@ -40,8 +38,7 @@ examples:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("paths", nargs="+", metavar="PATH",
-                        help="motion files (.npz) or folders of them (searched recursively); "
-                             "'vae' selects the VAE evaluation mode")
+                        help="motion files (.npz) or folders of them (searched recursively)")
     parser.add_argument("--protocol", choices=("exact", "latenthoi"), default="exact",
                         help="metric protocol (see below; default: exact)")
     parser.add_argument("--hand", choices=("builtin", "mano"), default="builtin",
@@ -56,29 +53,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--skip-bad", action="store_true",
                         help="report motion files that cannot be evaluated and go on")
-    vae = _vae_module()
-    if vae is not None and hasattr(vae, "configure"):
-        parser.conflict_handler = "resolve"  # it may re-declare --out/--force with the same meaning
-        vae.configure(parser)
-
-
-def _vae_module():
-    try:
-        return importlib.import_module("hoflow.training.evaluate_vae")
-    except ModuleNotFoundError as e:
-        if e.name and "hoflow.training.evaluate_vae".startswith(e.name):
-            return None
-        raise
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.paths and args.paths[0] == "vae":
-        vae = _vae_module()
-        if vae is None:
-            print("hoflow evaluate vae: not built yet")
-            return 2
-        return int(vae.run(args) or 0)
-
     from hoflow.errors import InputError, stage
     from hoflow.hands import load_hand
     from hoflow.metrics.evaluate import find_motion_files, format_table, to_json

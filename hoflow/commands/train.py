@@ -19,7 +19,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="stage", metavar="{vae,flow}")
     v = sub.add_parser("vae", help="train the Inter-VAE", epilog=EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_training_args(v, lr=2e-4, min_lr=2e-5)
+    add_training_args(v, "vae")
     v.add_argument("--hand", choices=("builtin", "mano"), default="builtin")
     v.add_argument("--mano-dir", default=None)
     v.add_argument("--augment", choices=("so3", "z", "none"), default="so3",
@@ -28,7 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    "default object_relative='full' scene frame)")
     f = sub.add_parser("flow", help="train the masked autoregressive flow model",
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_training_args(f, lr=1e-4, min_lr=1e-5)
+    add_training_args(f, "flow")
     f.add_argument("--vae", default=None, help="the frozen VAE checkpoint (not for --variant "
                    "pose)")
     f.add_argument("--variant", choices=("mar", "parallel", "pose"), default="mar",

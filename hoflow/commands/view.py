@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from hoflow.errors import stage
+from hoflow.geometry.contact import CONTACT_THRESHOLD
 from hoflow.utils.checks import arg_type, float_in
 
 EXAMPLES = """The page is a single file (three.js inlined): open it from disk in any browser, no
@@ -31,8 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mano-dir", default=None,
                         help="folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (for --hand mano)")
     parser.add_argument("--contact-threshold", type=arg_type(float_in, "--contact-threshold", 0.0),
-                        default=0.0045, metavar="M",
-                        help="contact distance in metres for the red highlighting (0.0045)")
+                        default=CONTACT_THRESHOLD, metavar="M",
+                        help="contact distance in metres for the red highlighting "
+                        f"({CONTACT_THRESHOLD})")
     parser.add_argument("--up", choices=("x", "y", "z"), default=None,
                         help="up axis (default: the motion file's metadata, else z)")
     parser.add_argument("--title", action="append", default=None, metavar="TEXT",

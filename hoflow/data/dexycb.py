@@ -41,6 +41,7 @@ from hoflow.data import preprocess as P
 from hoflow.data import splits as S
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
+from hoflow.hands.mano_arrays import expand_pca, load_mano_arrays, mano_rest_wrist
 
 
 class _TupleSafeLoader(yaml.SafeLoader):
@@ -104,7 +105,7 @@ def read_dexycb_sequence(seq_dir: Path, root: Path, obj: ObjectInfo, mano: dict,
                          split: str = "all", world: str = "camera") -> Sequence | None:
     """One sequence folder -> Sequence (None if no frame has a hand annotation).
 
-    ``mano`` maps side -> MANO arrays (:func:`hoflow.data.preprocess.load_mano_arrays`).
+    ``mano`` maps side -> MANO arrays (:func:`hoflow.hands.mano_arrays.load_mano_arrays`).
     ``world``: 'camera' keeps the master-camera frame; 'table' re-expresses everything in the
     AprilTag frame of the extrinsics file (tag on the table, z = up, so ``up_axis = 'z'``).
     """
@@ -136,9 +137,9 @@ def read_dexycb_sequence(seq_dir: Path, root: Path, obj: ObjectInfo, mano: dict,
     T = np.tile(np.eye(4), (len(m), 1, 1))
     T[:, :3, :3] = Rotation.from_quat(y[:, :4]).as_matrix()  # scipy: scalar-last (x,y,z,w)
     T[:, :3, 3] = y[:, 4:]
-    h = HandParams(m[:, :3], P.expand_pca(m[:, 3:48], comps, mean), m[:, 48:51], betas,
+    h = HandParams(m[:, :3], expand_pca(m[:, 3:48], comps, mean), m[:, 48:51], betas,
                    flat_hand_mean=True, pca_expanded=True, hand_model="mano",
-                   rest_wrist=P.mano_rest_wrist(mano[side], betas))
+                   rest_wrist=mano_rest_wrist(mano[side], betas))
     md = {"dataset": "dexycb", "source": str(seq_dir), "split": split, "ycb_class": name,
           "subject": seq_dir.parent.name, "sequence": seq_dir.name, "side": side,
           "mano_calib": calib, "num_raw_frames": int(len(pose_m)),
@@ -193,7 +194,7 @@ def load_dexycb(root: str | Path, split: str = "train", mirror_left: bool = True
     """
     S.check_split(split, "dexycb")
     root, seq_dirs = find_sequences(root)
-    mano = {s: P.load_mano_arrays(s, mano_dir, needed_by=f"DexYCB ({root})") for s in ("right", "left")}
+    mano = {s: load_mano_arrays(s, mano_dir, needed_by=f"DexYCB ({root})") for s in ("right", "left")}
     items = []
     for sd in seq_dirs:
         _, name = grasped_object(read_yaml(sd / "meta.yml"), sd / "meta.yml")

@@ -45,6 +45,7 @@ from hoflow.data import splits as S
 from hoflow.data.graspxl import read_pickled_npy
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
+from hoflow.hands.mano_arrays import expand_pca
 
 RIGHT_CODES = np.array([22] + list(range(41, 56)))
 LEFT_CODES = np.array([21] + list(range(26, 41)))
@@ -164,7 +165,7 @@ def read_grab_sequence(path: Path, root: Path, obj: ObjectInfo, mano: dict | Non
                                  "HOFLOW_MANO_DIR) to expand GRAB's PCA-24 hand pose: this file "
                                  "has no 45-D fullpose", got="no MANO configured")
             pca = np.asarray(_get(d, f"{key}.params.hand_pose", path), np.float64)
-            pose = P.expand_pca(pca, mano[side]["hands_components"], None)
+            pose = expand_pca(pca, mano[side]["hands_components"], None)
         vtemp = str(_get(d, f"{key}.vtemp", path)) if "vtemp" in d.get(key, {}) else None
         wrist = _personal_wrist(root, vtemp, side, mano) if vtemp else None
         notes[side] = "personal template J0" if wrist is not None else \

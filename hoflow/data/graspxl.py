@@ -37,21 +37,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hoflow.data import splits as S
-from hoflow.data.preprocess import MANO_REST_J0
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
+from hoflow.hands.mano_arrays import MANO_REST_J0, MANO_RIGHT_HANDS_MEAN
 
-# MANO_RIGHT hands_mean (datasets.md §2.7; GraspXL rsc/mano_double/right_pose_mean.txt).
-MANO_RIGHT_HANDS_MEAN = np.array([
-    0.11167872, -0.04289217, 0.41644184, 0.10881133, 0.06598568, 0.75622001, -0.09639297,
-    0.09091566, 0.18845929, -0.11809504, -0.05094385, 0.5295845, -0.14369841, -0.0552417,
-    0.70485714, -0.01918292, 0.09233685, 0.33791352, -0.45703298, 0.19628395, 0.62545753,
-    -0.21465238, 0.06599829, 0.50689421, -0.36972436, 0.06034463, 0.07949023, -0.14186969,
-    0.08585263, 0.63552826, -0.30334159, 0.05788098, 0.63138921, -0.17612089, 0.13209308,
-    0.37335458, 0.85096428, -0.27692274, 0.09154807, -0.49983944, -0.02655647, -0.05288088,
-    0.53555915, -0.04596104, 0.27735802], np.float64)
-# The left mean is the right one with y and z of every joint negated (§2.7).
-MANO_LEFT_HANDS_MEAN = (MANO_RIGHT_HANDS_MEAN.reshape(15, 3) * [1, -1, -1]).reshape(45)
 SCALES = ("small", "medium", "large")
 DEFAULT_PROMPT = "lift the object"
 

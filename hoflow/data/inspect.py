@@ -1,25 +1,21 @@
-"""``hoflow data inspect PATH``: summarise motion files (and, via a dispatch point, stores).
+"""Human summaries of motion files, folders of them and stores (``hoflow data inspect``).
 
-PATH may be one ``.npz`` motion file, a folder of them (searched recursively), or a store
-folder (``store.json``), which is handed to :func:`describe_store` — the store's own summary
-when :mod:`hoflow.data.store` provides ``describe_store(path) -> str``, else its store.json.
+:func:`describe` takes one ``.npz`` motion file (:func:`describe_motion`), a folder of them,
+searched recursively (:func:`inspect_folder`: one line each), or a store folder (with
+``store.json``: :func:`hoflow.data.store.describe_store`).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from hoflow.data.store import describe_store
 from hoflow.errors import InputError
 
-EXAMPLES = """examples:
-  hoflow data inspect out/lift_the_mug.npz        one motion file in detail
-  hoflow data inspect data/synth                  every motion file in a folder (one line each)
-  hoflow data inspect data/store                  a prepared store
-"""
+__all__ = ["describe", "describe_motion", "motion_line", "inspect_folder"]
 
 
 def describe_motion(path: str | Path) -> str:
@@ -84,16 +80,6 @@ def inspect_folder(p: Path, limit: int = 50) -> tuple[list[str], list[Path]]:
     return lines, bad
 
 
-def describe_store(path: str | Path) -> str:
-    """Dispatch point for stores: the store module's summary if it has one."""
-    from hoflow.data import store
-
-    if hasattr(store, "describe_store"):
-        return store.describe_store(path)
-    info = store.read_info(path)
-    return f"{path}: hoflow store\n" + json.dumps(info, indent=2, sort_keys=True)[:4000]
-
-
 def describe(path: str | Path, limit: int = 50) -> str:
     """Summary of PATH: a store, one motion file, or a folder of motion files."""
     p = Path(path).expanduser()
@@ -106,27 +92,3 @@ def describe(path: str | Path, limit: int = 50) -> str:
     raise InputError(p, None, "a motion file, a folder of motion files, or a store folder",
                      got="no such file or folder")
 
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="motion file (.npz), folder of motion files, or store folder")
-    parser.add_argument("--limit", type=int, default=50,
-                        help="list at most this many files of a folder (default 50)")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Print the summary; a folder with an invalid motion file is an error naming them all."""
-    if args.limit < 1:
-        raise InputError("--limit", None, "at least 1", got=args.limit)
-    p = Path(args.path).expanduser()
-    if not (p.is_dir() and not (p / "store.json").is_file()):
-        print(describe(p, limit=args.limit))
-        return 0
-    lines, bad = inspect_folder(p, args.limit)
-    print("\n".join(lines), flush=True)
-    if bad:
-        checked = sum(not ln.startswith("... and ") for ln in lines)
-        names = ", ".join(str(f.relative_to(p)) for f in bad[:5]) + (
-            f" and {len(bad) - 5} more" if len(bad) > 5 else "")
-        raise InputError(p, None, "valid hoflow motion files",
-                         got=f"{len(bad)} of {checked} checked are invalid: {names}")
-    return 0

@@ -1,83 +1,52 @@
-"""``hoflow data prepare``: convert a dataset ONCE into a sharded memory-mapped store.
+"""Convert a dataset ONCE into a sharded memory-mapped store (``hoflow data prepare``).
 
-Sources (``--dataset``):
+    >>> from hoflow.data.prepare import prepare_store
+    >>> done = prepare_store("synthetic", "data/synth", "data/store", frames=160)
+    >>> done.summary()      # 'train 5, test 2 sequences; 3 objects, 2 prompts, 1 shards, F=160'
+
+Sources (``dataset``):
 
 * ``grab | dexycb | oakink | graspxl``: the real dataset loaders (``hoflow.data.<name>``),
-  which apply the dataset's own protocol (trimming, fps, split). ``--opt KEY=VALUE`` passes
-  loader options (e.g. ``--opt max_files=1000 --opt num_test=5000`` for GraspXL).
+  which apply the dataset's own protocol (trimming, fps, split). ``loader_options`` pass
+  loader options as ``KEY=VALUE`` strings (``--opt``; e.g. ``max_files=1000``,
+  ``num_test=5000`` for GraspXL).
 * ``synthetic``: any folder of hoflow motion files (``.npz``), e.g. from ``hoflow data synth``.
   A split's files are, in this order of preference: the entries of ``manifest.json``
   (``{"sequences": [{"file" or "path", "split", "object"}, ...]}`` as ``hoflow data synth``
   writes, or a list of paths) whose ``split`` matches; the files under ``ROOT/<split>/``;
-  otherwise an object-based split: ``--held-out-objects`` (10 %) of the objects are 'test'.
+  otherwise an object-based split: ``held_out_objects`` (10 %) of the objects are 'test'.
 
-Listable sources (synthetic folders, GraspXL, and any loader module defining ``list_items`` /
-``load_item``) convert in parallel with ``--workers`` and resume without re-reading committed
-items; other loaders are iterated sequentially (a resume re-reads the committed sequences).
+Listable sources (synthetic folders, GraspXL) convert in parallel with ``workers`` and resume
+without re-reading committed items; the other loaders are iterated sequentially (a resume
+re-reads the committed sequences).
 
-Sequences longer than ``--frames`` are truncated, shorter ones padded by repeating the last
+Sequences longer than ``frames`` are truncated, shorter ones padded by repeating the last
 frame (``length`` keeps the valid count). Default frames: the dataset protocol's
 (``hoflow.data.splits.PROTOCOLS``: 160; 96 for DexYCB), 160 for synthetic.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import hashlib
-import importlib
 import itertools
 import json
-import math
 import os
 import shutil
-import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Sequence as Seq
 
 import numpy as np
 
-from hoflow.utils.options import parse_key_values
 from hoflow.errors import InputError
+from hoflow.utils.options import parse_key_values
 
-EXAMPLES = """examples:
-  hoflow data prepare --dataset synthetic --root data/synth --out data/store
-  hoflow data prepare --dataset graspxl --root ~/GraspXL --out data/graspxl --workers 2
-  hoflow data prepare --dataset grab --root ~/GRAB --out data/grab --frames 160
-  hoflow data prepare --dataset graspxl --root ~/GraspXL --out data/graspxl --resume
-"""
+__all__ = ["DATASETS", "PreparedStore", "prepare_store", "list_motion_files", "iter_records",
+           "default_frames", "check_root", "check_splits"]
 
 DATASETS = ("grab", "dexycb", "oakink", "graspxl", "synthetic")
-
-
-def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", required=True, choices=DATASETS, help="source dataset kind")
-    p.add_argument("--root", required=True, help="dataset root folder (synthetic: a folder of "
-                   "motion files, optionally with manifest.json)")
-    p.add_argument("--out", required=True, help="store folder to create")
-    p.add_argument("--frames", type=int, default=None,
-                   help="fixed length F (pad by repeating the last frame / truncate); "
-                   "default: the dataset protocol's (160; DexYCB 96)")
-    p.add_argument("--shard-size", type=int, default=16384,
-                   help="sequences per shard (16384: ~300 shards, i.e. ~600 open files, for 5M)")
-    p.add_argument("--splits", default="train,test", help="comma-separated splits (train,test)")
-    p.add_argument("--workers", type=int, default=0,
-                   help="parallel conversion processes for listable sources (0: none)")
-    p.add_argument("--held-out-objects", type=float, default=0.1, metavar="FRACTION",
-                   help="synthetic folders without split information: this fraction of the "
-                   "objects (stable hash of the name) forms the test split (0.1; 0: all train)")
-    p.add_argument("--limit", type=int, default=None, help="at most this many source items per split")
-    p.add_argument("--hands", default="right,left",
-                   help="hands whose parameter columns are stored (right,left); 'right' halves "
-                   "the size of right-hand-only data such as GraspXL")
-    p.add_argument("--no-bps", action="store_true", help="do not compute per-object BPS codes")
-    p.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE",
-                   help="loader option for real datasets (repeatable; VALUE parsed as JSON if possible)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--force", action="store_true", help="overwrite an existing store")
-    g.add_argument("--resume", action="store_true",
-                   help="continue an interrupted prepare from its last complete shard")
 
 
 # ------------------------------------------------------------------------- folder sources
@@ -127,10 +96,9 @@ def list_motion_files(root: str | os.PathLike, split: str, held_out: float = 0.0
 # ------------------------------------------------------------------------- item sources
 # A source is (items, load): a cheap, deterministic list of picklable items and a picklable
 # ``load(item) -> Sequence | None`` (None: the dataset's protocol skips that item). With a
-# listing, --resume jumps straight to the committed position and --workers converts in
-# parallel. Real loaders may provide ``list_items(root, split, **opts)`` and
-# ``load_item(root, item, **opts)``; GraspXL has an adapter here; otherwise the loader's
-# iterator is used sequentially (a resume then re-reads the committed sequences).
+# listing, a resume jumps straight to the committed position and workers convert in
+# parallel. Synthetic folders and GraspXL (an adapter here) are listable; for the other
+# loaders their iterator is used sequentially (a resume then re-reads the committed sequences).
 
 def _load_motion(path: str):
     from hoflow.data.sequence import Sequence
@@ -153,8 +121,7 @@ def _load_graspxl(root: str, prompt: str, num_points: int, num_test: int, item):
 def _graspxl_source(root: str, split: str, opts: dict):
     from hoflow.data import graspxl, splits
     known = {"num_test", "prompt", "num_points", "max_files"}
-    if set(opts) - known or not all(hasattr(graspxl, n) for n in (
-            "find_motion_files", "mesh_path", "load_object", "read_graspxl_file")):
+    if set(opts) - known:
         return None  # options this adapter does not know: let the loader handle them
     num_test = opts.get("num_test", splits.GRASPXL_NUM_TEST_FILES)
     splits.check_split(split, "graspxl")
@@ -165,23 +132,14 @@ def _graspxl_source(root: str, split: str, opts: dict):
                                     opts.get("num_points", 1024), num_test)
 
 
-def _source(args, split: str):
+def _source(dataset: str, root: str, split: str, held_out: float, opts: dict):
     """(items, load) for listable sources, or None (use the loader's iterator)."""
-    if args.dataset == "synthetic":
-        files = list_motion_files(args.root, split, args.held_out_objects)
+    if dataset == "synthetic":
+        files = list_motion_files(root, split, held_out)
         return [str(f) for f in files], _load_motion
-    opts = _loader_opts(args.opt)
-    mod = importlib.import_module(f"hoflow.data.{args.dataset}")
-    if hasattr(mod, "list_items") and hasattr(mod, "load_item"):
-        items = list(mod.list_items(args.root, split, **opts))
-        return items, functools.partial(_call_load_item, args.dataset, args.root, opts)
-    if args.dataset == "graspxl":
-        return _graspxl_source(args.root, split, opts)
+    if dataset == "graspxl":
+        return _graspxl_source(root, split, opts)
     return None
-
-
-def _call_load_item(dataset: str, root: str, opts: dict, item):
-    return importlib.import_module(f"hoflow.data.{dataset}").load_item(root, item, **opts)
 
 
 _SENT: set = set()  # in a worker process: objects whose full entry this worker already sent
@@ -207,28 +165,32 @@ def _convert(load, pos: int, item, ship_once: bool = False, bps: bool = False):
         else:
             _SENT.add(key)
             if bps and obj.points is not None:
-                from hoflow.data.store_writer import _default_bps
-                encode = _default_bps()
-                obj.bps = None if encode is None else encode(np.asarray(obj.points, np.float32))
+                from hoflow.geometry.bps import bps_encode  # numpy in, numpy out
+                obj.bps = bps_encode(np.asarray(obj.points, np.float32))
     return rec
 
 
-def iter_records(args, split: str, start: int) -> tuple[Iterator[dict | None], int | None]:
-    """(records of ``split`` from source position ``start`` (None = a skipped item), count)."""
+def iter_records(dataset: str, root: str, split: str, start: int = 0, *,
+                 limit: int | None = None, workers: int = 0, bps: bool = True,
+                 held_out_objects: float = 0.0, opts: dict | None = None
+                 ) -> tuple[Iterator[dict | None], int | None]:
+    """(records of ``split`` from source position ``start`` (None = a skipped item), their
+    count, None for a loader's iterator); ``opts``: the loader's keyword options."""
     from hoflow.data.store import record_from_sequence
-    src = _source(args, split)
+    opts = opts or {}
+    src = _source(dataset, root, split, held_out_objects, opts)
     if src is None:
         from hoflow.data import LOADERS
-        seqs = LOADERS[args.dataset](args.root, split, **_loader_opts(args.opt))
-        seqs = itertools.islice(seqs, start, args.limit)  # deterministic order assumed
+        seqs = LOADERS[dataset](root, split, **opts)
+        seqs = itertools.islice(seqs, start, limit)  # deterministic order assumed
         return (dict(record_from_sequence(s), source_pos=start + k + 1)
                 for k, s in enumerate(seqs)), None
     items, load = src
-    items = items[:args.limit]
+    items = items[:limit]
     todo = list(enumerate(items))[start:]
-    if args.workers and args.workers > 1 and len(todo) > 1:
-        fn = functools.partial(_star_convert, load, bps=not args.no_bps)
-        return _parallel(fn, todo, args.workers), len(todo)
+    if workers and workers > 1 and len(todo) > 1:
+        fn = functools.partial(_star_convert, load, bps=bps)
+        return _parallel(fn, todo, workers), len(todo)
     return (_convert(load, k, it) for k, it in todo), len(todo)
 
 
@@ -244,52 +206,32 @@ def _parallel(fn, todo: list, workers: int) -> Iterator:
         yield from pool.imap(fn, todo, chunksize=max(1, min(8, len(todo) // (4 * workers))))
 
 
-def _loader_opts(opts: list[str]) -> dict:
-    return parse_key_values(opts, "--opt")
-
-
-def _default_frames(dataset: str) -> int:
+def default_frames(dataset: str) -> int:
+    """The store length of ``dataset``: its protocol's ``max_frames`` (160 for synthetic)."""
     if dataset == "synthetic":
         return 160
     from hoflow.data.splits import PROTOCOLS
     return PROTOCOLS[dataset].max_frames
 
 
-def _check_root(args) -> None:
-    root = Path(args.root).expanduser()
+def check_root(dataset: str, root: str | os.PathLike) -> None:
+    """``root`` is an existing folder (for synthetic: one with motion files or a manifest)."""
+    root = Path(root).expanduser()
     if not root.is_dir():
-        raise InputError("--root", None, f"an existing {args.dataset} dataset folder",
+        raise InputError("--root", None, f"an existing {dataset} dataset folder",
                          got=f"{root} (no such folder)")
-    if args.dataset == "synthetic" and not (root / "manifest.json").is_file() \
+    if dataset == "synthetic" and not (root / "manifest.json").is_file() \
             and next(root.rglob("*.npz"), None) is None:
         raise InputError(root, None, "a folder of hoflow motion files (*.npz) or a "
                          "manifest.json", got="no .npz files")
 
 
-def _check_args(args) -> None:
-    """Option ranges (before anything is read): a bad value must not give a silently odd
-    store (``--held-out-objects 1.5``) or fail hours later in training (``--frames 0``)."""
-    if args.frames is not None and (args.frames < 4 or args.frames % 4):
-        raise InputError("--frames", None, "a positive multiple of 4 (the VAE halves time "
-                         "twice)", got=args.frames)
-    h = args.held_out_objects
-    if not (math.isfinite(h) and 0 <= h < 1):
-        raise InputError("--held-out-objects", None, "a fraction in [0, 1) of the objects",
-                         got=h)
-    for opt, value, lo in (("--shard-size", args.shard_size, 1), ("--workers", args.workers, 0),
-                           ("--limit", args.limit, 1)):
-        if value is not None and value < lo:
-            raise InputError(opt, None, f"at least {lo}", got=value)
-    hands = args.hands.split(",")
-    if not hands or any(x not in ("right", "left") for x in hands) or len(set(hands)) < len(hands):
-        raise InputError("--hands", None, "'right', 'left' or 'right,left'", got=repr(args.hands))
-
-
-def _check_splits(args) -> list[str]:
-    """The ``--splits`` names, each one the source can produce (see the module docstring)."""
-    splits = args.splits.split(",")
-    if args.dataset == "synthetic":
-        root = Path(args.root)
+def check_splits(dataset: str, root: str | os.PathLike, splits: Seq[str]) -> list[str]:
+    """``splits`` as a list, each a split the source can produce (see the module docstring):
+    for a synthetic folder train, test, its sub-folders and its manifest's splits."""
+    splits = list(splits)
+    if dataset == "synthetic":
+        root = Path(root)
         known = {"train", "test"} | {d.name for d in root.iterdir()
                                      if d.is_dir() and not d.name.startswith(".")}
         man = root / "manifest.json"
@@ -305,89 +247,122 @@ def _check_splits(args) -> list[str]:
     bad = [x for x in splits if x not in known]
     if not splits or bad or len(set(splits)) < len(splits):
         raise InputError("--splits", None, "distinct comma-separated names among "
-                         f"{', '.join(sorted(known))}", got=repr(args.splits))
+                         f"{', '.join(sorted(known))}", got=repr(",".join(splits)))
     return splits
 
 
 # ---------------------------------------------------------------------------------- run
-def run(args: argparse.Namespace) -> int:
+@dataclass
+class PreparedStore:
+    """What :func:`prepare_store` left: the store folder, its ``store.json`` info, and whether
+    it was complete already (a resume of a finished store does nothing)."""
+
+    path: Path
+    info: dict
+    already_complete: bool = False
+
+    def summary(self) -> str:
+        """One line: sequences per split, objects, prompts, shards, frames."""
+        parts = [f"{k} {v['count']}" for k, v in self.info["splits"].items()]
+        return (", ".join(parts) + f" sequences; {self.info['num_objects']} objects, "
+                f"{self.info['num_prompts']} prompts, {len(self.info['shards'])} shards, "
+                f"F={self.info['frames']}")
+
+
+def prepare_store(dataset: str, root: str | os.PathLike, out: str | os.PathLike, *,
+                  frames: int | None = None, splits: Seq[str] = ("train", "test"),
+                  shard_size: int = 16384, workers: int = 0, held_out_objects: float = 0.1,
+                  limit: int | None = None, hands: Seq[str] = ("right", "left"),
+                  bps: bool = True, loader_options: Seq[str] = (), force: bool = False,
+                  resume: bool = False, progress: bool = True) -> PreparedStore:
+    """Convert ``dataset`` at ``root`` into the store ``out`` (see the module docstring).
+
+    Args:
+        dataset: one of :data:`DATASETS`.
+        frames: fixed sequence length F (a multiple of 4; default :func:`default_frames`).
+        splits: the splits to write (each one the source has, :func:`check_splits`).
+        shard_size: sequences per shard; workers: conversion processes for listable sources
+            (0 or 1: none); limit: at most this many source items per split.
+        held_out_objects: synthetic folders without split information: this fraction of the
+            objects (stable hash of the name) forms the test split (0: all train).
+        hands: hands whose parameter columns are stored ('right' halves right-only data).
+        bps: compute the per-object BPS codes.
+        loader_options: ``KEY=VALUE`` strings for a real dataset's loader (VALUE parsed as
+            JSON when it parses), recorded verbatim so a resume can compare them.
+        force: overwrite an existing store; resume: continue an interrupted one from its last
+            complete shard (with the same root and split options, else an InputError).
+        progress: a progress bar per split.
+    An interrupted conversion keeps its committed shards (``resume`` continues after them);
+    if nothing was committed to a new store, its folder is removed again.
+    """
     from tqdm import tqdm
 
-    from hoflow import __version__
-    from hoflow.data.store import StoreWriter
+    from hoflow.data.store import StoreWriter, read_info
+    from hoflow.version import __version__
 
-    _check_args(args)
-    _check_root(args)
-    args.root = str(Path(args.root).expanduser().resolve())
-    frames = args.frames or _default_frames(args.dataset)
-    splits = _check_splits(args)
-    out = Path(args.out)
-    if args.resume and (out / "store.json").is_file():
-        from hoflow.data.store import read_info
+    check_root(dataset, root)
+    root = str(Path(root).expanduser().resolve())
+    frames = frames or default_frames(dataset)
+    splits = check_splits(dataset, root, splits)
+    hands, loader_options = list(hands), list(loader_options)
+    opts = {} if dataset == "synthetic" else parse_key_values(loader_options, "--opt")
+    out_given, out = str(out), Path(out)
+    options = {"splits": splits, "limit": limit, "opts": loader_options,
+               "held_out_objects": held_out_objects if dataset == "synthetic" else None}
+    if resume and (out / "store.json").is_file():
         info = read_info(out)
         was = info.get("provenance", {}).get("source_root")
-        if was and was != args.root:
+        if was and was != root:
             raise InputError(out / "store.json", "provenance.source_root",
-                             f"{args.root} to resume this store", got=was)
+                             f"{root} to resume this store", got=was)
         was_opts = info.get("provenance", {}).get("options")
-        if was_opts is not None and was_opts != _options(args, splits):
+        if was_opts is not None and was_opts != options:
             raise InputError(out / "store.json", "provenance.options",
-                             f"{_options(args, splits)} to resume this store", got=was_opts)
+                             f"{options} to resume this store", got=was_opts)
         if info.get("status") == "complete":
-            print(f"{out}: already complete ({_summary(info)}); nothing to resume")
-            return 0
-    provenance = {"source_root": args.root, "hoflow_version": __version__,
-                  "command": _command(args, frames),
-                  "options": _options(args, splits)}
-    fresh = not out.exists() or (out.is_dir() and not any(out.iterdir())) or args.force
-    writer = StoreWriter(out, dataset=args.dataset, frames=frames, shard_size=args.shard_size,
-                         force=args.force, resume=args.resume, provenance=provenance,
-                         bps_fn=False if args.no_bps else None,
-                         hands=tuple(h for h in args.hands.split(",") if h))
-    if writer.bps_fn is None and not args.no_bps:
-        print("warning: hoflow.geometry.bps unavailable; the store has no BPS codes", file=sys.stderr)
+            return PreparedStore(out, info, already_complete=True)
+    command = _command(dataset, root, out_given, frames, shard_size, splits, hands,
+                       held_out_objects, limit, bps, loader_options)
+    provenance = {"source_root": root, "hoflow_version": __version__, "command": command,
+                  "options": options}
+    fresh = not out.exists() or (out.is_dir() and not any(out.iterdir())) or force
+    writer = StoreWriter(out, dataset=dataset, frames=frames, shard_size=shard_size,
+                         force=force, resume=resume, provenance=provenance,
+                         bps_fn=None if bps else False, hands=tuple(hands))
     try:
         for split in splits:
             start = writer.resume_position(split)
             writer.ensure_split(split)
-            records, total = iter_records(args, split, start)
+            records, total = iter_records(dataset, root, split, start, limit=limit,
+                                          workers=workers, bps=bps,
+                                          held_out_objects=held_out_objects, opts=opts)
             with contextlib.closing(records), tqdm(total=total, desc=f"prepare {split}",
-                                                   unit="item", dynamic_ncols=True) as bar:
+                                                   unit="item", dynamic_ncols=True,
+                                                   disable=not progress) as bar:
                 for rec in records:
                     if rec is not None:
                         writer.add(split, rec)
                     bar.update(1)
             writer.flush(split)
     except BaseException:
-        writer.abort()  # the committed shards stay; --resume continues after them
+        writer.abort()  # the committed shards stay; a resume continues after them
         if fresh and not writer.info["shards"]:  # nothing worth resuming: leave no skeleton
             shutil.rmtree(out, ignore_errors=True)
         raise
     writer.close()
-    print(f"wrote {out}: {_summary(writer.info)}")
-    return 0
+    return PreparedStore(out, writer.info)
 
 
-def _command(args, frames: int) -> str:
-    """The equivalent command line (for provenance), rebuilt from the parsed options."""
+def _command(dataset: str, root: str, out: str, frames: int, shard_size: int,
+             splits: list[str], hands: list[str], held_out_objects: float, limit: int | None,
+             bps: bool, loader_options: list[str]) -> str:
+    """The equivalent ``hoflow data prepare`` command line (for provenance)."""
     import shlex
-    parts = ["hoflow", "data", "prepare", "--dataset", args.dataset, "--root", args.root,
-             "--out", str(args.out), "--frames", str(frames), "--shard-size", str(args.shard_size),
-             "--splits", args.splits, "--hands", args.hands]
-    if args.dataset == "synthetic":
-        parts += ["--held-out-objects", str(args.held_out_objects)]
-    parts += (["--limit", str(args.limit)] if args.limit is not None else []) + \
-        (["--no-bps"] if args.no_bps else []) + [x for o in args.opt for x in ("--opt", o)]
+    parts = ["hoflow", "data", "prepare", "--dataset", dataset, "--root", root,
+             "--out", out, "--frames", str(frames), "--shard-size", str(shard_size),
+             "--splits", ",".join(splits), "--hands", ",".join(hands)]
+    if dataset == "synthetic":
+        parts += ["--held-out-objects", str(held_out_objects)]
+    parts += (["--limit", str(limit)] if limit is not None else []) + \
+        ([] if bps else ["--no-bps"]) + [x for o in loader_options for x in ("--opt", o)]
     return " ".join(shlex.quote(p) for p in parts)
-
-
-def _options(args, splits: list[str]) -> dict:
-    """The options that decide which items go where (a resume must repeat them)."""
-    return {"splits": splits, "limit": args.limit, "opts": list(args.opt),
-            "held_out_objects": args.held_out_objects if args.dataset == "synthetic" else None}
-
-
-def _summary(info: dict) -> str:
-    parts = [f"{k} {v['count']}" for k, v in info["splits"].items()]
-    return (", ".join(parts) + f" sequences; {info['num_objects']} objects, "
-            f"{info['num_prompts']} prompts, {len(info['shards'])} shards, F={info['frames']}")

@@ -3,28 +3,24 @@
 HO-Flow follows LatentHOI (datasets.md §3.7): cut to the first-last contact frame, resample
 120 -> 20 fps as 6 phase-shifted copies (``[i::6]``), mirror left hands into right hands, and
 pad to 160 frames by repeating the last frame (or truncate). Also: object motion relative to the
-first frame (with the matching hand transform), re-centring the object mesh, and the MANO PCA
-expansion the loaders need.
+first frame (with the matching hand transform) and re-centring the object mesh. (The MANO PCA
+expansion the loaders need is in :mod:`hoflow.hands.mano_arrays`.)
 
 Every function returns new Sequences; inputs are never modified.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
+from hoflow.geometry.contact import CONTACT_THRESHOLD
+from hoflow.hands.mano_arrays import MANO_REST_J0
 
-# Rest wrist J0 of MANO with zero betas (datasets.md §2.7). The left template is the mirror
-# image of the right one, so its J0 is the right J0 with x negated.
-MANO_REST_J0 = {"right": np.array([0.09566994, 0.00638343, 0.0061863], np.float32),
-                "left": np.array([-0.09566994, 0.00638343, 0.0061863], np.float32)}
 
 
 def _src(seq: Sequence) -> str:
@@ -56,9 +52,6 @@ def trim_to_contact(seq: Sequence, mask: np.ndarray | None = None) -> Sequence |
     out = seq.slice(slice(win[0], win[1] + 1))
     out.metadata["trimmed_from"] = [win[0], win[1] + 1]
     return out
-
-
-CONTACT_THRESHOLD = 0.0045  # m; LatentHOI's has_contact: min hand-vertex-object distance
 
 
 def label_contact(seq: Sequence, hand_models: dict, threshold: float = CONTACT_THRESHOLD,
@@ -147,6 +140,12 @@ def resample(seq: Sequence, fps: float, all_phases: bool = True) -> list[Sequenc
     s = _resample_at(seq, t_dst, float(fps))
     s.metadata["phase"] = 0
     return [s]
+
+
+def with_fps(seq: Sequence, fps: float) -> Sequence:
+    """``seq`` resampled to ``fps``: phase 0 of :func:`resample` (taken frames for an integer
+    ratio, slerp / linear interpolation for a fractional one)."""
+    return resample(seq, fps)[0]
 
 
 # --------------------------------------------------------------------------- padding
@@ -281,43 +280,3 @@ def split_hands_as_right(seq: Sequence) -> list[Sequence]:
         one.metadata["is_right"] = s == "right"
         out.append(one)
     return out
-
-
-# --------------------------------------------------------------------------- MANO PCA
-
-def load_mano_arrays(side: str, mano_dir: str | os.PathLike | None = None,
-                     needed_by: str = "this dataset") -> dict:
-    """The MANO model arrays of ``side`` (hoflow.hands.mano_pickle.load_mano_data).
-
-    Raises an InputError naming what is needed when no MANO folder is configured.
-    """
-    mano_dir = mano_dir or os.environ.get("HOFLOW_MANO_DIR")
-    if not mano_dir:
-        raise InputError(needed_by, "MANO model", "HOFLOW_MANO_DIR (or mano_dir=) pointing at a "
-                         "folder with MANO_RIGHT.pkl / MANO_LEFT.pkl: its hands_components and "
-                         "hands_mean are needed to expand PCA hand poses (mano.is.tue.mpg.de)",
-                         got="not set")
-    from hoflow.hands.mano_pickle import load_mano_data
-
-    return load_mano_data(Path(mano_dir).expanduser() / f"MANO_{side.upper()}.pkl")
-
-
-def mano_pca_basis(side: str, mano_dir: str | os.PathLike | None = None,
-                   needed_by: str = "this dataset") -> tuple[np.ndarray, np.ndarray]:
-    """(hands_components (45,45) rows = components, hands_mean (45,)) from the MANO pickle."""
-    data = load_mano_arrays(side, mano_dir, needed_by)
-    return np.asarray(data["hands_components"]), np.asarray(data["hands_mean"])
-
-
-def mano_rest_wrist(data: dict, betas: np.ndarray) -> np.ndarray:
-    """(3,) rest wrist J0 of the MANO hand shaped by ``betas`` (10,):
-    ``J_regressor[0] @ (v_template + shapedirs @ betas)``."""
-    v = np.asarray(data["v_template"]) + np.asarray(data["shapedirs"]) @ np.asarray(betas, np.float64)
-    return (np.asarray(data["J_regressor"])[0] @ v).astype(np.float32)
-
-
-def expand_pca(coeffs: np.ndarray, components: np.ndarray, mean: np.ndarray | None) -> np.ndarray:
-    """(N,k) PCA coefficients -> (N,45) axis-angle = coeffs @ components[:k] (+ mean)."""
-    k = coeffs.shape[1]
-    full = coeffs.astype(np.float64) @ components[:k]
-    return full + mean if mean is not None else full

@@ -24,38 +24,18 @@ Conventions
   *wrist position* is preserved on a hand model with a different J0 (e.g. the built-in hand).
 * **Contact**: ``HandParams.contact`` optional (N,) bool, "this hand touches the object".
 
-Motion file (``.npz``, ``format_version`` 1)
--------------------------------------------
-Written atomically by :meth:`Sequence.save`; read by :meth:`Sequence.load` with
-``allow_pickle=False`` (a motion file from someone else can never execute code). Strings are
-numpy unicode arrays, booleans 0-d bool arrays, metadata a JSON string. ``<s>`` is a hand side.
+A Sequence is data plus its file I/O. Resampling is :func:`hoflow.data.preprocess.resample`
+(:func:`~hoflow.data.preprocess.with_fps` for one copy); viewing and rendering are
+:func:`hoflow.viz.write_viewer` and :func:`hoflow.viz.render_video`.
 
-| key | dtype | shape | meaning |
-|---|---|---|---|
-| `format_version` | int64 | () | 1; newer versions are refused ("written by a newer hoflow") |
-| `fps` | float64 | () | frames per second |
-| `text` | unicode | () | text prompt, e.g. "lift the mug" |
-| `object_name` | unicode | () | object name |
-| `object_vertices` | float32 | (V,3) | canonical object mesh vertices, metres, object frame |
-| `object_faces` | int64 | (F,3) | triangle indices into `object_vertices` |
-| `object_points` | float32 | (P,3) | surface samples (P = 1024 by default), object frame |
-| `object_pose` | float32 | (N,4,4) | world-from-object rigid transform per frame |
-| `hands` | unicode | (H,) | present hand sides, subset of ["right", "left"] |
-| `<s>_global_orient` | float32 | (N,3) | wrist axis-angle, world frame |
-| `<s>_hand_pose` | float32 | (N,45) | finger axis-angle, 15 joints x 3, MANO order |
-| `<s>_transl` | float32 | (N,3) | MANO transl, metres |
-| `<s>_betas` | float32 | (10,) | MANO shape coefficients |
-| `<s>_flat_hand_mean` | bool | () | True: `hand_pose` absolute w.r.t. the flat hand |
-| `<s>_pca_expanded` | bool | () | True: `hand_pose` is full 45-D axis-angle |
-| `<s>_hand_model` | unicode | () | "mano" or "builtin": the model the params were made for |
-| `<s>_rest_wrist` | float32 | (3,) | optional: J0 the `transl` refers to |
-| `<s>_contact` | bool | (N,) | optional: per-frame hand-object contact |
-| `metadata` | unicode | () | JSON object: dataset, source file, split, up_axis, provenance |
+Motion file
+-----------
+:meth:`Sequence.save` / :meth:`Sequence.load` write and read the ``.npz`` motion file; its
+format (every key, dtype and shape) is documented in :mod:`hoflow.data.motion_file`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -63,10 +43,14 @@ from typing import Any
 
 import numpy as np
 
+from hoflow.data.motion_file import (FORMAT_VERSION, HAND_SIDES, fields_from_arrays,
+                                     read_motion_file, sequence_to_arrays)
 from hoflow.errors import InputError
 
-FORMAT_VERSION = 1
-HAND_SIDES = ("right", "left")
+__all__ = ["Sequence", "HandParams", "ObjectInfo", "save_motion", "load_motion",
+           "sample_surface_points", "check_rigid", "FORMAT_VERSION", "HAND_SIDES", "HAND_MODELS",
+           "NUM_OBJECT_POINTS"]
+
 HAND_MODELS = ("mano", "builtin")
 NUM_OBJECT_POINTS = 1024
 _RIGID_TOL = 1e-3  # float32 poses composed over many frames stay well inside this
@@ -142,6 +126,7 @@ class ObjectInfo:
         return cls(name, v, f, sample_surface_points(v, f, num_points, seed))
 
     def validate(self, source: str = "object") -> None:
+        """Check shapes, finiteness and face indices; coerce canonical dtypes in place."""
         self.vertices = _as(self.vertices, np.float32, source, "object.vertices", (None, 3))
         self.faces = _as(self.faces, np.int64, source, "object.faces", (None, 3))
         self.points = _as(self.points, np.float32, source, "object.points", (None, 3))
@@ -169,9 +154,11 @@ class HandParams:
 
     @property
     def num_frames(self) -> int:
+        """N, the number of frames."""
         return int(np.shape(self.global_orient)[0])
 
     def validate(self, n: int, source: str = "sequence", side: str = "hand") -> None:
+        """Check every field against ``n`` frames; coerce canonical dtypes in place."""
         self.global_orient = _as(self.global_orient, np.float32, source, f"{side}.global_orient", (n, 3))
         self.hand_pose = _as(self.hand_pose, np.float32, source, f"{side}.hand_pose", (n, 45))
         self.transl = _as(self.transl, np.float32, source, f"{side}.transl", (n, 3))
@@ -212,6 +199,7 @@ class Sequence:
     # ------------------------------------------------------------------ validation
     @property
     def num_frames(self) -> int:
+        """N, the number of frames (of ``object_pose``)."""
         return int(self.object_pose.shape[0])
 
     def validate(self) -> "Sequence":
@@ -259,11 +247,6 @@ class Sequence:
                        hands={s: h.take(idx) for s, h in self.hands.items()},
                        metadata=dict(self.metadata))
 
-    def with_fps(self, fps: float) -> "Sequence":
-        """Resampled to ``fps`` (phase 0; slerp for a fractional ratio). See preprocess.resample."""
-        from hoflow.data.preprocess import resample
-        return resample(self, fps)[0]
-
     def object_world_points(self, points: np.ndarray | None = None) -> np.ndarray:
         """Object points in the world per frame: (N,P,3) float32 (default ``object.points``)."""
         p = self.object.points if points is None else np.asarray(points, np.float32)
@@ -307,62 +290,28 @@ class Sequence:
 
     # ------------------------------------------------------------------ motion file
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """The motion-file key -> array dict (see the module docstring's table)."""
-        src = self.metadata.get("source", "sequence")
-        try:
-            meta = json.dumps(self.metadata, sort_keys=True, allow_nan=False)
-        except (TypeError, ValueError) as e:
-            raise InputError(src, "metadata", "JSON-serialisable values", got=str(e))
-        out = {
-            "format_version": np.array(FORMAT_VERSION, np.int64),
-            "fps": np.array(self.fps, np.float64),
-            "text": np.array(self.text, dtype=np.str_),
-            "object_name": np.array(self.object.name, dtype=np.str_),
-            "object_vertices": self.object.vertices, "object_faces": self.object.faces,
-            "object_points": self.object.points, "object_pose": self.object_pose,
-            "hands": np.array(list(self.hands), dtype="<U5").reshape(-1),
-            "metadata": np.array(meta, dtype=np.str_),
-        }
-        for s, h in self.hands.items():
-            out.update({f"{s}_global_orient": h.global_orient, f"{s}_hand_pose": h.hand_pose,
-                        f"{s}_transl": h.transl, f"{s}_betas": h.betas,
-                        f"{s}_flat_hand_mean": np.array(h.flat_hand_mean),
-                        f"{s}_pca_expanded": np.array(h.pca_expanded),
-                        f"{s}_hand_model": np.array(h.hand_model, dtype=np.str_)})
-            if h.rest_wrist is not None:
-                out[f"{s}_rest_wrist"] = h.rest_wrist
-            if h.contact is not None:
-                out[f"{s}_contact"] = h.contact
-        return out
+        """The motion-file key -> array dict (see :mod:`hoflow.data.motion_file`)."""
+        return sequence_to_arrays(self)
 
     @classmethod
     def from_arrays(cls, z, source: str = "motion file") -> "Sequence":
         """Inverse of :meth:`to_arrays` (``z``: a mapping such as an open NpzFile); a malformed
         field gives one :class:`InputError` naming the file and the field."""
-        from hoflow.data.motion_file import sequence_from_arrays
-        return sequence_from_arrays(z, source)
+        f = fields_from_arrays(z, source)
+        return cls(fps=f["fps"], text=f["text"], object=ObjectInfo(**f["object"]),
+                   object_pose=f["object_pose"], metadata=f["metadata"],
+                   hands={s: HandParams(**h) for s, h in f["hands"].items()})
 
     def save(self, path: str | os.PathLike, force: bool = False) -> Path:
         """Write the motion file atomically; refuse to overwrite unless ``force``."""
         from hoflow.utils.io import atomic_save_npz
         return atomic_save_npz(path, self.to_arrays(), force=force)
 
-    def to_html(self, path: str | os.PathLike, force: bool = False, **kwargs) -> Path:
-        """Write a self-contained viewer page (see :func:`hoflow.viz.write_viewer`)."""
-        from hoflow.viz import sequence_to_html
-        return sequence_to_html(self, path, force=force, **kwargs)
-
-    def render(self, path: str | os.PathLike, force: bool = False, **kwargs) -> Path:
-        """Render an offscreen .mp4 / .gif (see :func:`hoflow.viz.render_video`)."""
-        from hoflow.viz import sequence_render
-        return sequence_render(self, path, force=force, **kwargs)
-
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Sequence":
         """Read a motion file (never unpickles: ``allow_pickle=False``); a missing, damaged or
         malformed file gives one :class:`InputError` naming it."""
-        from hoflow.data.motion_file import load_motion_file
-        return load_motion_file(path)
+        return read_motion_file(path, cls.from_arrays)
 
 
 def save_motion(seq: Sequence, path: str | os.PathLike, force: bool = False) -> Path:

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import os
 
-from pathlib import Path
-
 from hoflow.errors import InputError
+from hoflow.hands.mano_files import MANO_HINT, check_mano_files, find_mano_file
 
 __all__ = ["HandModel", "HandOutput", "MANO", "BuiltinHand", "load_hand", "JOINT_NAMES",
            "KEYPOINT_ORDER", "MANO_PARENTS", "find_mano_file", "check_mano_files"]
@@ -34,35 +33,6 @@ def __getattr__(name: str):
         from hoflow.hands.builtin import BuiltinHand
         return BuiltinHand
     raise AttributeError(name)
-
-
-def find_mano_file(directory, side: str = "right") -> Path:
-    """``MANO_RIGHT.pkl`` / ``MANO_LEFT.pkl`` (``.npz`` also accepted) in ``directory`` or its
-    ``models`` / ``mano`` subfolder (the layouts of the official zip and of ``smplx.create``).
-    Raises InputError listing where it looked."""
-    base = Path(directory).expanduser()
-    stem = f"MANO_{side.upper()}"
-    for d in (base, base / "models", base / "mano"):
-        for ext in (".pkl", ".npz"):
-            if (d / f"{stem}{ext}").is_file():
-                return d / f"{stem}{ext}"
-    where = "missing folder" if not base.is_dir() else "none of these exist"
-    raise InputError(base, "MANO model", f"{stem}.pkl in {base} (or {base}/models, "
-                     f"{base}/mano; .npz also accepted) from mano.is.tue.mpg.de", got=where)
-
-
-def check_mano_files(mano_dir: str | None = None, sides=("right",)) -> None:
-    """Raise InputError unless the MANO files of ``sides`` can be found (``mano_dir``, else
-    ``$HOFLOW_MANO_DIR``): the cheap check ``--hand mano`` runs before any model loads."""
-    mano_dir = mano_dir or os.environ.get("HOFLOW_MANO_DIR")
-    if not mano_dir:
-        raise InputError("--hand mano", "mano_dir", _MANO_HINT)
-    for side in sides:
-        find_mano_file(mano_dir, side)
-
-
-_MANO_HINT = ("a folder with MANO_RIGHT.pkl / MANO_LEFT.pkl (pass --mano-dir or set "
-              "HOFLOW_MANO_DIR; download from mano.is.tue.mpg.de)")
 
 
 def load_hand(kind: str = "builtin", side: str = "right", mano_dir: str | None = None,
@@ -87,7 +57,7 @@ def load_hand(kind: str = "builtin", side: str = "right", mano_dir: str | None =
     if kind == "mano":
         from hoflow.hands.mano import MANO
         if not mano_dir:
-            raise InputError("--hand mano", "mano_dir", _MANO_HINT)
+            raise InputError("--hand mano", "mano_dir", MANO_HINT)
         # hoflow's pose convention is absolute w.r.t. the flat hand (see hands/base.py), so
         # MANO defaults to flat_hand_mean=True here (smplx's own default is False).
         kwargs.setdefault("flat_hand_mean", True)

@@ -61,7 +61,7 @@ from torch import Tensor
 from hoflow.errors import InputError
 from hoflow.hands.base import MANO_PARENTS, HandModel, HandOutput
 from hoflow.hands.lbs import forward_kinematics, skin_vertices, translate_transforms
-from hoflow.rotations import axis_angle_to_matrix, matrix_to_quaternion, quaternion_to_matrix
+from hoflow.rotations import axis_angle_to_matrix, matrix_to_quaternion
 
 __all__ = ["BuiltinHand", "dual_quaternion_skinning", "ASSET_PATH", "FIST_LOCAL"]
 

@@ -39,6 +39,7 @@ from torch import Tensor
 from hoflow.errors import InputError
 from hoflow.hands.base import MANO_PARENTS, HandModel, HandOutput
 from hoflow.hands.lbs import forward_kinematics, lbs, pose_feature, translate_transforms
+from hoflow.hands.mano_files import find_mano_file
 from hoflow.hands.mano_pickle import load_mano_data
 from hoflow.rotations import axis_angle_to_matrix
 
@@ -221,7 +222,6 @@ class MANO(HandModel):
         official zip and of ``smplx.create``)."""
         if side not in ("right", "left"):
             raise InputError("MANO.from_dir", "side", "'right' or 'left'", got=repr(side))
-        from hoflow.hands import find_mano_file
         return cls.from_pickle(find_mano_file(directory, side), side=side, **kwargs)
 
     # -------------------------------------------------------------------------- forward
@@ -332,6 +332,7 @@ class MANO(HandModel):
         return self._sealed_faces
 
     def extra_repr(self) -> str:
+        """The settings shown by ``repr(model)``."""
         return (f"side={self.side}, use_pca={self.use_pca}, num_pca_comps={self.num_pca_comps}, "
                 f"flat_hand_mean={self.flat_hand_mean}, vertices={self.num_vertices}")
 

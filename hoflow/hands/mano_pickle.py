@@ -111,10 +111,7 @@ def _rebuild_sparse(value, what: str) -> np.ndarray:
 
 
 def _is_sparse(value) -> bool:
-    try:
-        import scipy.sparse as sp
-    except ImportError:  # pragma: no cover - scipy is a core dependency
-        return False
+    import scipy.sparse as sp
     return sp.issparse(value)
 
 

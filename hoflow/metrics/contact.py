@@ -26,6 +26,7 @@ import igl
 import numpy as np
 
 from hoflow.errors import InputError
+from hoflow.geometry.contact import CONTACT_THRESHOLD
 from hoflow.geometry.distance import MeshSDF, check_mesh, to_object_frame
 from hoflow.geometry.repair import MeshRepairWarning, RepairedMesh, repair_mesh
 from hoflow.metrics.decimate import decimate_mesh
@@ -55,7 +56,7 @@ class FrameMetrics:
     contact_ratio: np.ndarray
     penetrating: np.ndarray
     protocol: str = "exact"
-    contact_threshold: float = 0.0045
+    contact_threshold: float = CONTACT_THRESHOLD
     volume_method: list = field(default_factory=list)
 
     def __len__(self) -> int:

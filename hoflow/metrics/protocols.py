@@ -56,6 +56,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hoflow.errors import InputError
+from hoflow.geometry.contact import CONTACT_THRESHOLD
 
 __all__ = ["Protocol", "PROTOCOLS", "get_protocol"]
 
@@ -81,7 +82,7 @@ class Protocol:
 
 PROTOCOLS: dict[str, Protocol] = {
     "exact": Protocol(
-        name="exact", contact_threshold=0.0045, signed_contact=True, gate_contact=False,
+        name="exact", contact_threshold=CONTACT_THRESHOLD, signed_contact=True, gate_contact=False,
         volume="exact", volume_pitch=0.001, num_frames=None, decimate_faces=None,
         cr_over_penetrating=False, phy_rule="either_1pct", moving_displacement=None,
         moving_speed=0.0625, drop_unmoving=False),

@@ -45,6 +45,34 @@ OBJECT_DIM = 9
 HAND_DIM = 6 * NUM_JOINTS + 3 + 3 + 9 * NUM_JOINTS   # 246
 HAND_TARGET_DIM = 6 * NUM_JOINTS + 3           # 99
 
+# Channel layout of the blocks (slices of the last dimension), defined here once; the VAE's
+# unit scaling, the losses and the inverse maps below index with these, never with numbers.
+# object descriptor == object target (9): 6D rotation | translation t_o
+OBJECT_ROT = slice(0, 6)
+OBJECT_TRANSL = slice(6, OBJECT_DIM)
+# hand descriptor (246) and hand target (99) share their first 99 channels:
+# 16 joint 6D rotations | transl_rel
+HAND_ROT = slice(0, 6 * NUM_JOINTS)                                   # 0:96
+HAND_TRANSL_REL = slice(6 * NUM_JOINTS, HAND_TARGET_DIM)              # 96:99
+# descriptor only: root-relative object translation t_o - J_0, then per joint i the 9
+# channels [6D(R_i^T R_o) | R_i^T (t_o - t_i)]
+HAND_ROOT_REL = slice(HAND_TARGET_DIM, HAND_TARGET_DIM + 3)          # 99:102
+HAND_LOCAL_START = HAND_TARGET_DIM + 3                                # 102
+HAND_LOCAL_WIDTH = 9
+
+
+def hand_local_transl(joint: int) -> slice:
+    """Channels of ``R_i^T (t_o - t_i)`` of joint ``joint`` (0..15) in the hand descriptor."""
+    start = HAND_LOCAL_START + HAND_LOCAL_WIDTH * joint + 6
+    return slice(start, start + 3)
+
+
+# The translation channels of each block (metres; the VAE rescales exactly these)
+OBJECT_TRANSL_CHANNELS = (OBJECT_TRANSL,)
+HAND_TRANSL_CHANNELS = (HAND_TRANSL_REL, HAND_ROOT_REL) + tuple(
+    hand_local_transl(i) for i in range(NUM_JOINTS))
+HAND_TARGET_TRANSL_CHANNELS = (HAND_TRANSL_REL,)
+
 # =============================================================================================
 # Scene frame (object motion relative to the first frame)
 # =============================================================================================
@@ -171,15 +199,16 @@ def hand_target(global_orient: Tensor, hand_pose: Tensor, transl_rel: Tensor) ->
 
 def object_from_target(obj9: Tensor) -> Tensor:
     """(B,N,9) 6D rotation | translation -> (B,N,4,4) object poses (Gram-Schmidt)."""
-    return make_rigid(rot6d_to_matrix(obj9[..., :6]), obj9[..., 6:9])
+    return make_rigid(rot6d_to_matrix(obj9[..., OBJECT_ROT]), obj9[..., OBJECT_TRANSL])
 
 
 def hand_from_target(hand99: Tensor) -> dict[str, Tensor]:
     """(B,N,99) -> dict(global_orient (B,N,3), hand_pose (B,N,45), transl_rel (B,N,3))."""
     *lead, _ = hand99.shape
-    aa = matrix_to_axis_angle(rot6d_to_matrix(hand99[..., :96].reshape(*lead, NUM_JOINTS, 6)))
+    rot6 = hand99[..., HAND_ROT].reshape(*lead, NUM_JOINTS, 6)
+    aa = matrix_to_axis_angle(rot6d_to_matrix(rot6))
     return {"global_orient": aa[..., 0, :], "hand_pose": aa[..., 1:, :].reshape(*lead, 45),
-            "transl_rel": hand99[..., 96:99]}
+            "transl_rel": hand99[..., HAND_TRANSL_REL]}
 
 
 def params_from_targets(obj9: Tensor, hand99: Tensor) -> dict[str, Tensor]:
@@ -188,7 +217,7 @@ def params_from_targets(obj9: Tensor, hand99: Tensor) -> dict[str, Tensor]:
     original world with :func:`transform_hand_params` and ``A^{-1}`` when ``A`` is known."""
     out = hand_from_target(hand99)
     out["object_pose"] = object_from_target(obj9)
-    out["transl"] = out["transl_rel"] + obj9[..., 6:9]
+    out["transl"] = out["transl_rel"] + obj9[..., OBJECT_TRANSL]
     return out
 
 

@@ -24,19 +24,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hoflow.config import VAEConfig
+from hoflow.checkpoints import GeneratorCheckpoint
+from hoflow.config import FlowConfig
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.data.user_mesh import prepare_object
 from hoflow.errors import InputError
 from hoflow.geometry.bps import bps_encode
-from hoflow.models.conditioning import get_text_encoder
-from hoflow.models.flow_config import FlowConfig
-from hoflow.models.mar import FlowModel
-from hoflow.sampling.decode import decode_tokens
-from hoflow.training.checkpoint import load_checkpoint
-from hoflow.training.distributed import resolve_device
-from hoflow.training.vae import build_vae
+from hoflow.models.codec import decode_motion
+from hoflow.models.flow.conditioning import get_text_encoder
+from hoflow.models.flow.mar import FlowModel
+from hoflow.models.vae import build_vae
 from hoflow.utils.checks import check_sampling
+from hoflow.utils.device import resolve_device
 
 BUNDLED = {"small": "hoflow-small.pt"}
 
@@ -59,23 +58,27 @@ class GenerationStats:
 class Pipeline:
     """A trained flow model + its frozen Inter-VAE, ready to generate."""
 
-    def __init__(self, flow: FlowModel, vae, config: dict, device: torch.device,
-                 source: str = "checkpoint"):
-        self.flow, self.vae, self.config, self.device = flow, vae, config, device
+    def __init__(self, flow: FlowModel, vae, checkpoint: GeneratorCheckpoint,
+                 device: torch.device, source: str = "checkpoint"):
+        """``flow`` / ``vae`` (None for pose tokens): loaded models on ``device``;
+        ``checkpoint``: their description (token statistics, hands, fps; its weights are not
+        kept); ``source``: the checkpoint path, recorded in each sequence's metadata."""
+        self.flow, self.vae, self.device = flow, vae, device
+        self.checkpoint = checkpoint.without_weights()
         self.cfg: FlowConfig = flow.cfg
-        self.mean = torch.tensor(config["token_mean"], dtype=torch.float32, device=device)
-        self.std = torch.tensor(config["token_std"], dtype=torch.float32, device=device)
-        self.fps = float(config.get("fps", 20.0))
-        self.hands = tuple(config.get("hands", ["right"]))
-        self.hand_kind = (config.get("vae") or {}).get("hand", "builtin")
+        self.mean = torch.tensor(checkpoint.token_mean, dtype=torch.float32, device=device)
+        self.std = torch.tensor(checkpoint.token_std, dtype=torch.float32, device=device)
+        self.fps = checkpoint.fps
+        self.hands = tuple(checkpoint.hands)
+        self.hand_kind = checkpoint.hand
         self.source = source
         self.last_stats = GenerationStats()
         self._samplers: dict[str, object] = {}
 
     def sampler(self, precision: str = "fp32"):
-        """The fused fast sampling path (:class:`hoflow.sampling.fast.FastSampler`), cached."""
+        """The fused fast sampling path (:class:`hoflow.sampling.FastSampler`), cached."""
         if precision not in self._samplers:
-            from hoflow.sampling.fast import FastSampler
+            from hoflow.sampling.sampler import FastSampler
             self._samplers[precision] = FastSampler(self.flow, precision=precision)
         return self._samplers[precision]
 
@@ -89,21 +92,16 @@ class Pipeline:
         if str(name_or_path) in BUNDLED and not path.is_file():
             raise InputError(path, None, "the bundled checkpoint (it ships with hoflow; "
                              "reinstall the package)", got="missing")
-        ck = load_checkpoint(path, map_location="cpu")
-        if ck.get("kind") not in ("flow", "pipeline"):
-            raise InputError(path, "kind", "a flow or pipeline checkpoint (a VAE checkpoint "
-                             "alone cannot generate)", got=repr(ck.get("kind")))
+        ck = GeneratorCheckpoint.from_file(path, use_ema=use_ema)   # a flow run or a bundle
         dev = resolve_device(device)
-        conf = ck["config"]
-        flow = FlowModel(FlowConfig.from_dict(conf["flow"]))
-        flow.load_state_dict(ck["ema"] if use_ema and ck.get("ema") else ck["model"])
+        flow = FlowModel(ck.flow_config)
+        flow.load_state_dict(ck.flow_weights)
         vae = None
-        if conf.get("vae"):   # R1 (pose tokens) has no VAE
-            vae = build_vae(VAEConfig.from_dict(conf["vae"]["vae"]), conf["vae"].get(
-                "hand", "builtin"), mano_dir)
-            vae.load_state_dict(ck["extra"]["vae_state"])
+        if ck.vae is not None:   # R1 (pose tokens) has no VAE
+            vae = build_vae(ck.vae.config, ck.vae.hand, mano_dir)
+            vae.load_state_dict(ck.vae.weights)
             vae = vae.to(dev).eval()
-        return cls(flow.to(dev).eval(), vae, conf, dev, source=str(path))
+        return cls(flow.to(dev).eval(), vae, ck, dev, source=str(path))
 
     # ------------------------------------------------------------------------ inputs
     def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
@@ -119,6 +117,13 @@ class Pipeline:
         """K samples for one prompt and one object (one batch)."""
         obj = self.prepare_object(mesh, name=kw.pop("name", None), scale=kw.pop("scale", None))
         return self.generate_many([(text, obj)], num_samples=num_samples, seed=seed, **kw)[0]
+
+    def generate_to(self, requests: list[tuple[str, object]], out: str | Path, **kw):
+        """Generate for (prompt, mesh) ``requests`` and write the motion files, metrics.json
+        and the viewer page into folder ``out``: :func:`hoflow.pipeline.outputs.write_outputs`
+        (its keyword options; returns its :class:`~hoflow.pipeline.outputs.GenerationRun`)."""
+        from hoflow.pipeline.outputs import write_outputs
+        return write_outputs(self, requests, out, **kw)
 
     @torch.no_grad()
     def generate_many(self, requests: list[tuple[str, object]], num_samples: int = 1,
@@ -170,11 +175,9 @@ class Pipeline:
             head_rows += out.head_rows
             done_chunks[0] += 1
         tokens = torch.cat(parts) * self.std + self.mean
-        if self.vae is None:
-            from hoflow.training.pose_tokens import decode_pose_tokens
-            dec = decode_pose_tokens(tokens, tuple(hands or self.hands))
-        else:
-            dec = decode_tokens(self.vae, tokens, tuple(hands or self.hands))
+        # pose tokens (R1) decode without the VAE even when the run kept one (``--vae`` given)
+        dec = decode_motion(tokens, None if c.variant == "pose" else self.vae,
+                            tuple(hands or self.hands))
         results: list[list[Sequence]] = [[] for _ in requests]
         for i, (r, k) in enumerate(rows):
             hp = {}

@@ -1,4 +1,7 @@
-"""``sample_tokens``: iterative unmasking with classifier-free guidance and a flow head.
+"""The sampler: ``sample_tokens`` (iterative unmasking with classifier-free guidance and a flow
+head) and :class:`FastSampler`, the path :meth:`hoflow.pipeline.Pipeline.generate_many` runs:
+``sample_tokens`` with the head's velocity replaced by the fused (optionally bf16)
+:class:`~hoflow.sampling.fused_head.FusedHeadVelocity`, under autocast.
 
 Per sample: a random priority order fixed across iterations; the cosine schedule of
 :func:`~hoflow.sampling.schedule.mask_counts` says how many tokens stay masked after each
@@ -13,6 +16,13 @@ result does not depend on which iteration a token is revealed in.
 
 No host synchronisation inside the loop: which positions to finalise comes from slicing the
 order tensor with Python integers known in advance.
+
+    sampler = FastSampler(model, precision="bf16")
+    out = sampler.sample(e_text, e_bps, iterations=18, cfg=1.5, solver="heun", steps=4)
+
+The switches that only exist to measure the speed levers (two-pass CFG, host syncs, a
+separate backbone precision, ``torch.compile``) and the MARDM-style reference sampler live in
+``benchmarks/sampler_variants.py``; tests compare this sampler against them.
 """
 
 from __future__ import annotations
@@ -20,8 +30,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
+from hoflow.errors import InputError
+from hoflow.sampling.fused_head import PRECISIONS, FusedHeadVelocity
 from hoflow.sampling.ode import integrate
 from hoflow.sampling.schedule import guidance_weights, mask_counts, random_orders
 
@@ -42,11 +54,12 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
                   generator: torch.Generator | None = None, noise: Tensor | None = None,
                   orders: Tensor | None = None, finalised_only: bool = True,
                   cfg_schedule: str = "constant", num_tokens: int | None = None,
-                  progress=None, counts: list[int] | None = None) -> SampleOutput:
+                  progress=None, counts: list[int] | None = None,
+                  velocity=None) -> SampleOutput:
     """Generate token sequences for B conditions.
 
     Args:
-        model: a :class:`hoflow.models.mar.FlowModel` (``context`` + ``head.velocity``).
+        model: a :class:`hoflow.models.flow.mar.FlowModel` (``context`` + ``head.velocity``).
         e_text: (B, text_dim) text embeddings; e_bps: (B, bps_dim) BPS codes (metres).
         iterations: unmasking iterations T; cfg: guidance weight (1 = conditional only).
         solver / steps: ODE solver of the head ('euler', 'midpoint', 'heun', 'dopri5').
@@ -54,9 +67,12 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         noise: optional (B, L, D) initial noise per position; orders: optional (B, L).
         progress: optional ``callable(done_iterations, total)`` (e.g. a tqdm update).
         counts: optional schedule override, masked counts [L, ..., 0] (e.g. MARDM's, to
-            compare with :mod:`hoflow.sampling.reference` on equal terms).
+            compare with the reference sampler of ``benchmarks/sampler_variants.py``).
+        velocity: optional ``callable(x (N, D), tau (N,), cond (N, C)) -> (N, D)`` used in
+            place of ``model.head.velocity`` (the same function, computed faster).
     """
     cfgm = model.cfg
+    head_velocity = model.head.velocity if velocity is None else velocity
     B = e_text.shape[0]
     L = num_tokens or cfgm.num_tokens
     D = cfgm.token_dim
@@ -104,12 +120,12 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
             hh = torch.cat([h, hu])
 
             def vel(x: Tensor, tau: Tensor, hh=hh, w=w) -> Tensor:
-                v = model.head.velocity(torch.cat([x, x]), torch.cat([tau, tau]), hh)
+                v = head_velocity(torch.cat([x, x]), torch.cat([tau, tau]), hh)
                 vc, vu = v.chunk(2)
                 return vu + w * (vc - vu)
         else:
             def vel(x: Tensor, tau: Tensor, h=h) -> Tensor:
-                return model.head.velocity(x, tau, h)
+                return head_velocity(x, tau, h)
         res = integrate(vel, x0, steps=steps, solver=solver)
         head_rows += res.nfe * x0.shape[0] * (2 if use_cfg else 1)
         x1 = res.x.reshape(B, k, D)
@@ -119,3 +135,42 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         if progress is not None:
             progress(it + 1, len(counts) - 1)
     return SampleOutput(tokens, head_rows, len(counts) - 1, len(counts) - 1)
+
+
+class FastSampler:
+    """The production sampling path for one :class:`~hoflow.models.flow.mar.FlowModel`:
+    :func:`sample_tokens` with the fused head, under autocast to ``precision``.
+
+    Args:
+        model: a FlowModel in fp32 (eval mode is set here).
+        precision: 'fp32' | 'bf16' | 'fp16' (autocast dtype of the backbone and the head's
+            large matmuls; the ODE state, the CFG mix and the tokens stay fp32).
+        prepack: oneDNN-prepacked head weights (default: on CPU).
+
+    Build it once per model and precision (it holds the fused head's weight copy) and call
+    :meth:`sample` repeatedly; rebuild it after the model's weights change.
+    """
+
+    def __init__(self, model: nn.Module, *, precision: str = "bf16", prepack: bool | None = None):
+        if precision not in PRECISIONS:
+            raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
+                             got=repr(precision))
+        self.model = model.eval()
+        self.precision, self.dtype = precision, PRECISIONS[precision]
+        self.device = next(model.parameters()).device
+        if prepack is None:
+            prepack = self.device.type == "cpu"
+        self.fused_head = FusedHeadVelocity(model.head, self.dtype, prepack=prepack)
+
+    def autocast(self):
+        """The autocast region the sampler runs in (disabled for fp32)."""
+        return torch.autocast(self.device.type, dtype=self.dtype or torch.float32,
+                              enabled=self.dtype is not None)
+
+    @torch.no_grad()
+    def sample(self, e_text: Tensor, e_bps: Tensor, **kwargs) -> SampleOutput:
+        """Same keyword arguments as :func:`sample_tokens`; tokens come back in fp32."""
+        with self.autocast():
+            out = sample_tokens(self.model, e_text, e_bps, velocity=self.fused_head, **kwargs)
+        return SampleOutput(out.tokens.float(), out.head_rows, out.backbone_passes,
+                            out.iterations)

@@ -7,6 +7,7 @@
 * :mod:`.runs` — run-folder checks before anything loads (resume / --force rules) and seeding
 """
 
-from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.config import TrainConfig
+from hoflow.training.loop import Trainer
 
 __all__ = ["TrainConfig", "Trainer"]

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from hoflow.utils.device import resolve_device
+
 
 @dataclass
 class DistInfo:
@@ -33,23 +35,6 @@ class DistInfo:
     def enabled(self) -> bool:
         """True when running with more than one process."""
         return self.world_size > 1
-
-
-def resolve_device(device: str | torch.device | None) -> torch.device:
-    """'auto' -> cuda if available else cpu; validates explicit names."""
-    from hoflow.errors import InputError
-
-    if device is None or str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise InputError("--device", None, "'auto', 'cpu', 'cuda' or 'cuda:N'", got=repr(device))
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError("--device", None, "a CUDA device to exist", got="no CUDA available")
-    if dev.type not in ("cpu", "cuda", "mps"):
-        raise InputError("--device", None, "'auto', 'cpu', 'cuda' or 'cuda:N'", got=repr(device))
-    return dev
 
 
 def setup_distributed(device: str | None = "auto") -> DistInfo:

@@ -8,10 +8,9 @@ with β = 1e-4 leaves latents of arbitrary scale while the flow's noise prior is
 Text embeddings are computed once per distinct prompt of the store with the config's frozen
 encoder; BPS codes come from the store's object table (computed once per object).
 
-A flow checkpoint's ``config`` holds ``flow`` (FlowConfig dict), ``token_mean`` /
-``token_std`` (lists), ``vae`` (the VAE checkpoint's config, so decoding needs nothing else)
-and ``hands`` (which hands the training data had). Its ``extra["vae_state"]`` keeps the
-frozen VAE weights, making the flow checkpoint a complete generator.
+A flow run's checkpoint is a complete generator (:class:`hoflow.checkpoints.
+GeneratorCheckpoint`): the flow config and weights, the token statistics, the frozen VAE's
+config and weights (so decoding needs nothing else) and the hands the training data had.
 """
 
 from __future__ import annotations
@@ -22,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hoflow.checkpoints import GeneratorCheckpoint, VAECheckpoint
+from hoflow.config import TrainConfig, get_flow_config
 from hoflow.data.store import Store
 from hoflow.data.torch_dataset import StoreDataset
 from hoflow.errors import InputError
-from hoflow.models.conditioning import get_text_encoder
-from hoflow.models.flow_config import FlowConfig, get_flow_config
-from hoflow.models.mar import FlowModel
-from hoflow.training.checkpoint import load_checkpoint
-from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.models.flow.conditioning import get_text_encoder
+from hoflow.models.flow.mar import FlowModel
+from hoflow.training.loop import Trainer
 from hoflow.training.pose_tokens import POSE_FIELD
 from hoflow.training.runs import check_init, check_run_folder, note, seed_everything
 from hoflow.training.vae import TOKEN_FIELD
@@ -91,14 +90,13 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
 
     ``overrides={"variant": "pose"}`` trains R1 on pose tokens (``hoflow encode --pose``),
     for which ``vae_checkpoint`` may be None."""
-    train = (train or TrainConfig(lr=1e-4, min_lr=1e-5)).validate()
+    train = (train or TrainConfig.for_stage(KIND)).validate()
     resumed = check_run_folder(out, KIND, train, resume=resume, force=force)
     check_init(init, (KIND, "pipeline"))   # fail now, not after the data and model are built
     overrides = dict(overrides or {})
     run_cfg = None
     if resumed is not None:   # the run's own config wins on resume (variant included)
-        run_cfg = FlowConfig.from_dict(resumed["config"]["flow"],
-                                       f"{Path(out) / 'last.pt'} config")
+        run_cfg = GeneratorCheckpoint.from_run(resumed).flow_config
         if set(overrides) - {"variant"} or overrides.get("variant", run_cfg.variant) != \
                 run_cfg.variant:
             note(f"--resume: the run's own model config is used (variant {run_cfg.variant!r}); "
@@ -114,8 +112,8 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
         raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
     store = Store(data)
     field = POSE_FIELD if pose else TOKEN_FIELD
-    vae_ck = None if (pose and vae_checkpoint is None) else load_checkpoint(vae_checkpoint,
-                                                                             kind="vae")
+    vae_ck = None if (pose and vae_checkpoint is None) else VAECheckpoint.from_file(
+        vae_checkpoint)   # its EMA weights are stored in the run, frozen
     if len(store.split("train")) == 0:
         raise InputError(data, "train", "at least one training sequence", got="an empty split")
     tok_shape = None
@@ -135,18 +133,16 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
     items = FlowItems(store, "train", cfg.text_encoder, mean, std, token_field=field)
     seed_everything(train.seed)   # the initial weights follow --seed
     model = FlowModel(cfg)
-    model_config = {"flow": cfg.to_dict(), "token_mean": mean.tolist(),
-                    "token_std": std.tolist(), "vae": vae_ck["config"] if vae_ck else None,
-                    "hands": present_hands(store),
-                    "fps": float(store.split("train").batch([0], ["fps"])["fps"][0]),
-                    "frames": store.frames}
-    vae_state = None if vae_ck is None else (vae_ck["ema"] if vae_ck.get("ema")
-                                             else vae_ck["model"])
+    # the run's generator description; the Trainer adds the flow weights at each save
+    spec = GeneratorCheckpoint(
+        flow_config=cfg, flow_weights={}, token_mean=mean.tolist(), token_std=std.tolist(),
+        vae=vae_ck, hands=present_hands(store),
+        fps=float(store.split("train").batch([0], ["fps"])["fps"][0]), frames=store.frames,
+        kind=KIND)
     trainer = Trainer(model, lambda m, b: m(b), items, train, out, kind=KIND,
-                      model_config=model_config, init=init,
+                      model_config=spec.config_dict(), init=init,
                       resume=False if resumed is None else resumed, force=force,
                       progress=progress,
-                      extra={"data": str(data), "vae_checkpoint": str(vae_checkpoint),
-                             **({"vae_state": vae_state} if vae_state is not None else {})})
+                      extra=spec.run_extra(data=str(data), vae_checkpoint=str(vae_checkpoint)))
     trainer.fit()
     return trainer

@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import math
 import time
@@ -31,87 +30,16 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from hoflow.checkpoints import RunCheckpoint
+from hoflow.config import TrainConfig
 from hoflow.errors import InputError
-from hoflow.training.checkpoint import (load_checkpoint, rng_state, save_checkpoint,
-                                        set_rng_state)
+from hoflow.training.rng import rng_state, set_rng_state
 from hoflow.training.distributed import GlobalBatchSampler, barrier, setup_distributed
 from hoflow.training.optim import EMA, make_adamw, warmup_cosine
 from hoflow.training.runs import CHECKPOINT_NAME, check_run_folder
 from hoflow.utils.io import atomic_write_text
 
 LossFn = Callable[[nn.Module, dict], "tuple[torch.Tensor, dict[str, Any]]"]
-
-
-@dataclass
-class TrainConfig:
-    """Optimisation settings (the model's own config travels separately in ``model_config``)."""
-
-    max_steps: int = 1000
-    batch_size: int = 32            # global batch, split evenly across ranks
-    lr: float = 2e-4
-    min_lr: float = 2e-5
-    warmup_steps: int = 100
-    weight_decay: float = 0.0
-    grad_clip: float = 1.0          # 0 disables
-    ema_decay: float = 0.9999
-    ema_warmup: bool = True         # decay ramps up; useful for short CPU runs
-    bf16: bool = False              # autocast matmuls to bfloat16 (AMX on CPU, tensor cores)
-    log_every: int = 10
-    ckpt_every: int = 200
-    seed: int = 0
-    device: str = "auto"
-    find_unused_parameters: bool = False
-
-    def to_dict(self) -> dict:
-        """Plain dict (stored in checkpoints and config.json)."""
-        return dataclasses.asdict(self)
-
-    def validate(self) -> "TrainConfig":
-        """Check every setting (named by its ``hoflow train`` option); returns ``self``.
-
-        Raises :class:`InputError` for a value that would otherwise fail deep inside the
-        loop (``--batch-size 0``, ``--ckpt-every 0``), poison it silently (``--lr nan``) or
-        do nothing while reporting success (``--max-steps 0``)."""
-        def need(name: str, ok: bool, expected: str) -> None:
-            if not ok:
-                raise InputError(_OPTION.get(name, name), None, expected, got=getattr(self, name))
-
-        def integer(name: str, lo: int, hi: int | None = None) -> None:
-            v = getattr(self, name)
-            good = isinstance(v, int) and not isinstance(v, bool) and v >= lo and (
-                hi is None or v <= hi)
-            need(name, good, f"an integer >= {lo}" if hi is None else
-                 f"an integer in [{lo}, {hi}]")
-
-        def number(name: str, lo: float, hi: float | None = None, what: str = "") -> None:
-            v = getattr(self, name)
-            good = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(
-                v) and v >= lo and (hi is None or v <= hi)
-            need(name, good, what or (f"a finite number >= {lo:g}" if hi is None else
-                                      f"a finite number in [{lo:g}, {hi:g}]"))
-
-        integer("max_steps", 1)
-        integer("batch_size", 1)
-        number("lr", 0, what="a finite learning rate > 0")
-        need("lr", self.lr > 0, "a finite learning rate > 0")
-        number("min_lr", 0, self.lr, what=f"a finite learning rate in [0, --lr={self.lr:g}]")
-        integer("warmup_steps", 0)
-        number("weight_decay", 0)
-        number("grad_clip", 0, what="a finite norm >= 0 (0 disables clipping)")
-        number("ema_decay", 0, 1)
-        integer("log_every", 1)
-        integer("ckpt_every", 1)
-        integer("seed", 0, 2**32 - 1)
-        need("bf16", isinstance(self.bf16, bool), "true or false")
-        from hoflow.training.distributed import resolve_device
-        resolve_device(self.device)  # an InputError for an unknown or missing device
-        return self
-
-
-_OPTION = {"max_steps": "--max-steps", "batch_size": "--batch-size", "lr": "--lr",
-           "min_lr": "--min-lr", "warmup_steps": "--warmup", "ema_decay": "--ema",
-           "grad_clip": "--grad-clip", "seed": "--seed", "ckpt_every": "--ckpt-every",
-           "log_every": "--log-every", "bf16": "--bf16", "weight_decay": "weight_decay"}
 
 
 class _LossModule(nn.Module):
@@ -153,15 +81,15 @@ class Trainer:
 
     def __init__(self, model: nn.Module, loss_fn: LossFn, dataset, cfg: TrainConfig,
                  out_dir: str | Path, kind: str, model_config: dict,
-                 init: str | Path | None = None, resume: bool | dict = False,
+                 init: str | Path | None = None, resume: bool | RunCheckpoint = False,
                  force: bool = False,
                  augment: Callable | None = None, progress: bool = True,
                  fetch: Callable | None = None, extra: dict | None = None):
         self.cfg, self.kind, self.model_config = cfg.validate(), kind, model_config
         self.out_dir = Path(out_dir)
-        # ``resume``: a checkpoint dict already checked by check_run_folder (the train_*
+        # ``resume``: a checkpoint already checked by check_run_folder (the train_*
         # functions check the folder before loading data), or a flag to check it here
-        resumed = resume if isinstance(resume, dict) else check_run_folder(
+        resumed = resume if isinstance(resume, RunCheckpoint) else check_run_folder(
             self.out_dir, kind, cfg, resume=bool(resume), force=force)
         self.dist = setup_distributed(cfg.device)
         self.device = self.dist.device
@@ -179,8 +107,8 @@ class Trainer:
 
         self.model = model.to(self.device)
         if init is not None:
-            ck = load_checkpoint(init, map_location=self.device)
-            missing, unexpected = self.model.load_state_dict(ck["model"], strict=False)
+            ck = RunCheckpoint.from_file(init, map_location=self.device)
+            missing, unexpected = self.model.load_state_dict(ck.model, strict=False)
             if missing or unexpected:
                 raise InputError(init, "model", "weights matching this model's architecture",
                                  got=f"{len(missing)} missing / {len(unexpected)} unexpected keys")
@@ -212,20 +140,21 @@ class Trainer:
         rngs = self._gather_rng()  # collective: every rank calls save()
         if not self.dist.is_main:
             return
-        save_checkpoint(path or self.ckpt_path, {
-            "kind": self.kind, "config": self.model_config, "train_config": self.cfg.to_dict(),
-            "model": self.model.state_dict(), "ema": self.ema.shadow,
-            "ema_state": {"decay": self.ema.decay, "num_updates": self.ema.num_updates},
-            "optimizer": self.opt.state_dict(), "step": self.state.step,
-            "world_size": self.dist.world_size, "rng": rngs, "extra": self.extra})
+        RunCheckpoint(
+            kind=self.kind, config=self.model_config, train_config=self.cfg.to_dict(),
+            model=self.model.state_dict(), ema=self.ema.shadow,
+            ema_state={"decay": self.ema.decay, "num_updates": self.ema.num_updates},
+            optimizer=self.opt.state_dict(), step=self.state.step,
+            world_size=self.dist.world_size, rng=rngs, extra=self.extra,
+        ).save(path or self.ckpt_path)
 
-    def _load(self, ck: dict) -> None:
-        """Continue from checkpoint dict ``ck`` (tensors on any device: copied over)."""
-        self.model.load_state_dict(ck["model"])
-        self.ema.load_state_dict({**ck["ema_state"], "shadow": ck["ema"]})
-        self.opt.load_state_dict(ck["optimizer"])
-        self.state.step = int(ck["step"])
-        rngs = ck.get("rng") or []
+    def _load(self, ck: RunCheckpoint) -> None:
+        """Continue from run checkpoint ``ck`` (tensors on any device: copied over)."""
+        self.model.load_state_dict(ck.model)
+        self.ema.load_state_dict({**ck.ema_state, "shadow": ck.ema})
+        self.opt.load_state_dict(ck.optimizer)
+        self.state.step = int(ck.step)
+        rngs = ck.rng or []
         if len(rngs) == self.dist.world_size:
             set_rng_state(rngs[self.dist.rank])
 

@@ -1,6 +1,6 @@
 """Checks on a run folder before any data or model is loaded, and seeding of a fresh run.
 
-    ck = check_run_folder("runs/vae", "vae", cfg, resume=True, force=False)  # dict or None
+    ck = check_run_folder("runs/vae", "vae", cfg, resume=True, force=False)  # or None
     seed_everything(cfg.seed)        # then build the model: its initial weights follow the seed
 
 Everything here is cheap (a ``stat`` and, on resume, one ``torch.load``), so a wrong folder,
@@ -13,13 +13,12 @@ from __future__ import annotations
 import random
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
+from hoflow.checkpoints import RunCheckpoint, is_checkpoint_file, load_checkpoint
 from hoflow.errors import InputError, OutputExistsError
-from hoflow.training.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from hoflow.utils.io import check_output_dir
 
 CHECKPOINT_NAME = "last.pt"
@@ -50,7 +49,7 @@ def note(message: str) -> None:
 
 
 def check_run_folder(out: str | Path, kind: str, train_cfg, resume: bool = False,
-                     force: bool = False) -> dict[str, Any] | None:
+                     force: bool = False) -> RunCheckpoint | None:
     """Validate ``out`` for a ``kind`` run; returns the checkpoint to resume from, or None.
 
     * ``out`` naming a file or an unwritable place, or ``--resume`` with ``--force``: refused.
@@ -80,12 +79,12 @@ def check_run_folder(out: str | Path, kind: str, train_cfg, resume: bool = False
         if resume:
             note(f"--resume: {ckpt_path} does not exist; starting a new run")
         return None
-    ck = load_checkpoint(ckpt_path, map_location="cpu", kind=kind)
-    step = int(ck.get("step", 0))
+    ck = RunCheckpoint.from_file(ckpt_path, map_location="cpu", kind=kind)
+    step = int(ck.step or 0)
     if step > train_cfg.max_steps:
         raise InputError("--max-steps", None, f"at least the step {step} of {ckpt_path} "
                          "to resume it", got=train_cfg.max_steps)
-    _note_changed_settings(ck.get("train_config") or {}, train_cfg.to_dict(), ckpt_path, step)
+    _note_changed_settings(ck.train_config or {}, train_cfg.to_dict(), ckpt_path, step)
     return ck
 
 
@@ -95,12 +94,8 @@ def _written_by_a_run(path: Path) -> bool:
     anything else is the user's)."""
     import json
 
-    if path.name == CHECKPOINT_NAME:   # memory-mapped: no tensor is read, however large
-        try:
-            data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        except Exception:  # noqa: BLE001 - any unreadable file is not one of ours
-            return False
-        return isinstance(data, dict) and data.get("format") == CHECKPOINT_FORMAT
+    if path.name == CHECKPOINT_NAME:
+        return is_checkpoint_file(path)
     try:
         text = path.read_text(encoding="utf-8")
         if path.name == "log.csv":

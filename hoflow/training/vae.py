@@ -1,12 +1,12 @@
 """Inter-VAE training, loading, evaluation (E_j, E_v, E_o, CD_o) and latent encoding.
 
     hoflow train vae --data STORE --preset small --out runs/vae
-    hoflow evaluate vae --checkpoint runs/vae/last.pt --data STORE --split test
+    hoflow evaluate-vae --checkpoint runs/vae/last.pt --data STORE --split test
     hoflow encode --checkpoint runs/vae/last.pt --data STORE
 
-A VAE checkpoint's ``config`` is ``{"vae": VAEConfig dict, "hand": "builtin" | "mano"}``; the
-MANO data itself is never stored (it is licensed): a MANO-trained checkpoint needs
-``--mano-dir`` / ``HOFLOW_MANO_DIR`` again to be used.
+A VAE checkpoint is read and written as a :class:`hoflow.checkpoints.VAECheckpoint` (config,
+hand kind, weights); the MANO data itself is never stored (it is licensed): a MANO-trained
+checkpoint needs ``--mano-dir`` / ``HOFLOW_MANO_DIR`` again to be used.
 """
 
 from __future__ import annotations
@@ -18,27 +18,21 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from hoflow.config import VAEConfig, apply_overrides, get_vae_config
+from hoflow.checkpoints import VAECheckpoint
+from hoflow.config import TrainConfig, apply_overrides, get_vae_config
 from hoflow.data.store import Store
 from hoflow.errors import InputError
-from hoflow.hands import load_hand
 from hoflow.metrics.recon import object_chamfer_cm2
 from hoflow.models.features import params_from_targets
-from hoflow.models.losses import vae_losses
-from hoflow.models.vae import InterVAE
+from hoflow.models.codec import encode_latents, join_hands
+from hoflow.models.vae import InterVAE, build_vae, vae_losses
 from hoflow.training.augment import RandomRotation
-from hoflow.training.checkpoint import load_checkpoint
 from hoflow.training.hand_items import HandItems
-from hoflow.training.loop import TrainConfig, Trainer
+from hoflow.training.loop import Trainer
 from hoflow.training.runs import check_init, check_run_folder, note, seed_everything
 
 KIND = "vae"
 TOKEN_FIELD = "tokens"   # (num_seqs, L, 4 * latent) added to the store by `hoflow encode`
-
-
-def build_vae(cfg: VAEConfig, hand: str = "builtin", mano_dir: str | None = None) -> InterVAE:
-    """An untrained Inter-VAE with a right hand model of kind ``hand``."""
-    return InterVAE(cfg, load_hand(hand, side="right", mano_dir=mano_dir))
 
 
 def vae_loss_fn(model: InterVAE, batch: dict):
@@ -54,10 +48,9 @@ def vae_loss_fn(model: InterVAE, batch: dict):
 def load_vae(path: str | Path, device: str | torch.device = "cpu", use_ema: bool = True,
              mano_dir: str | None = None) -> InterVAE:
     """Rebuild a trained Inter-VAE (EMA weights by default), in eval mode."""
-    ck = load_checkpoint(path, map_location="cpu", kind=KIND)
-    cfg = VAEConfig.from_dict(ck["config"]["vae"])
-    model = build_vae(cfg, ck["config"].get("hand", "builtin"), mano_dir)
-    model.load_state_dict(ck["ema"] if use_ema and ck.get("ema") else ck["model"])
+    ck = VAECheckpoint.from_file(path, use_ema=use_ema)
+    model = build_vae(ck.config, ck.hand, mano_dir)
+    model.load_state_dict(ck.weights)
     return model.to(device).eval()
 
 
@@ -71,7 +64,7 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     ``augment``: True / 'so3' (uniform random rotations, the paper), 'z' (about the up axis
     only, easier for short runs on z-up data), False / 'none'. Ignored (no augmentation) when
     the config's ``object_relative`` is 'full', where such a rotation cancels exactly."""
-    train = (train or TrainConfig()).validate()
+    train = (train or TrainConfig.for_stage(KIND)).validate()
     resumed = check_run_folder(out, KIND, train, resume=resume, force=force)
     check_init(init, ("vae",))   # fail now, not after the data and model are built
     if resumed is None:       # --preset / --set checked before the store is opened
@@ -81,8 +74,8 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
         cfg = apply_overrides(get_vae_config(preset), overrides, "--set")
     store = Store(data)
     if resumed is not None:   # the run's own config (model sizes, hand) wins on resume
-        cfg = VAEConfig.from_dict(resumed["config"]["vae"], f"{Path(out) / 'last.pt'} config")
-        was = resumed["config"].get("hand", "builtin")
+        run_vae = VAECheckpoint.from_run(resumed)
+        cfg, was = run_vae.config, run_vae.hand
         if overrides or was != hand:
             note(f"--resume: the run's own model config is used (hand {was!r}); "
                  "--preset / --set / --hand apply to new runs only")
@@ -101,7 +94,7 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
         # frame (tests/test_features.py): augmenting would only cost time
         augment = False
     trainer = Trainer(model, vae_loss_fn, items, train, out, kind=KIND,
-                      model_config={"vae": cfg.to_dict(), "hand": hand},
+                      model_config=VAECheckpoint(cfg, hand).config_dict(),
                       init=init, resume=False if resumed is None else resumed, force=force,
                       progress=progress,
                       augment=None if augment in (False, "none") else RandomRotation(
@@ -212,15 +205,12 @@ def encode_store(model: InterVAE, data: str | Path, splits: list[str] | None = N
             batch = items.__getitems__(list(range(lo, min(len(items), lo + batch_size))))
             idx, side = batch["store_index"].numpy(), batch["side"].numpy()
             batch = {k: v.to(device) for k, v in batch.items()}
-            mu_o, _, mu_h, _ = model.encode(batch)
-            z = torch.cat([mu_o, mu_h], dim=-1).float().cpu().numpy()
+            z = encode_latents(model, batch).float().cpu().numpy()
             for s in (0, 1):
                 m = side == s
                 lat[s][idx[m]] = z[m]
                 have[s][idx[m]] = True
-        right = np.where(have[0][:, None, None], lat[0], lat[1])
-        left = np.where(have[1][:, None, None], lat[1], right)
-        tokens = np.concatenate([right, left], axis=-1)
+        tokens = join_hands(lat[0], lat[1], have[0], have[1])
         store.add_array(split, TOKEN_FIELD, tokens, force=force)
         written[split] = tokens.shape
     return written

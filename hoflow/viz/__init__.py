@@ -2,6 +2,9 @@
 
 >>> from hoflow.viz import write_viewer, render_video, export_glb, export_obj_sequence
 >>> write_viewer(["a.npz", "b.npz"], "page.html")      # self-contained three.js page
+>>> sequence_to_html(seq, "seq.html"); sequence_render(seq, "seq.mp4")   # one Sequence
+
+A :class:`hoflow.data.Sequence` is data plus its file I/O; viewing it is done here.
 """
 
 from __future__ import annotations
@@ -28,12 +31,12 @@ def __getattr__(name: str):
 
 
 def sequence_to_html(seq, path, force: bool = False, **kwargs):
-    """``Sequence.to_html(path)``: the viewer page for one sequence (see write_viewer)."""
+    """Write the self-contained viewer page of one Sequence to ``path`` (see write_viewer)."""
     from hoflow.viz.html import write_viewer
     return write_viewer([seq], path, force=force, **kwargs)
 
 
 def sequence_render(seq, path, force: bool = False, **kwargs):
-    """``Sequence.render(path)``: an mp4/gif of one sequence (see render_video)."""
+    """Render one Sequence offscreen to an .mp4 / .gif at ``path`` (see render_video)."""
     from hoflow.viz.video import render_video
     return render_video(seq, path, force=force, **kwargs)

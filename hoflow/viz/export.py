@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from hoflow.errors import InputError, OutputExistsError
-from hoflow.viz.scene import CONTACT_THRESHOLD, Scene, build_scene, load_sequences
+from hoflow.geometry.contact import CONTACT_THRESHOLD
+from hoflow.viz.scene import Scene, build_scene, load_sequences
 
 __all__ = ["export_glb", "export_obj_sequence", "up_to_y_quaternion"]
 

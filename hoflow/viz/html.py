@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from hoflow.errors import InputError
-from hoflow.viz.scene import CONTACT_THRESHOLD, Scene, build_scene, load_sequences
+from hoflow.geometry.contact import CONTACT_THRESHOLD
+from hoflow.viz.scene import Scene, build_scene, load_sequences
 
 __all__ = ["write_viewer", "viewer_html", "encode_scene", "quantise_frames"]
 

@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from hoflow.errors import InputError
+from hoflow.geometry.contact import CONTACT_THRESHOLD
 
-__all__ = ["HandTrack", "Scene", "build_scene", "load_sequences", "CONTACT_THRESHOLD"]
+__all__ = ["HandTrack", "Scene", "build_scene", "load_sequences"]
 
-CONTACT_THRESHOLD = 0.0045  # metres
 UP_AXES = ("x", "y", "z")
 
 
@@ -64,6 +64,7 @@ class Scene:
 
     @property
     def num_frames(self) -> int:
+        """N, the number of frames."""
         return int(self.object_pose.shape[0])
 
     @property

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from hoflow.errors import InputError
-from hoflow.viz.scene import CONTACT_THRESHOLD, Scene, build_scene, load_sequences
+from hoflow.geometry.contact import CONTACT_THRESHOLD
+from hoflow.viz.scene import Scene, build_scene, load_sequences
 
 __all__ = ["render_video", "render_frames", "render_frame", "prepare_view", "parse_camera",
            "CAMERA_PRESETS"]

@@ -1,0 +1,142 @@
+"""Flow-stage config (condition, MAR transformer, flow head) with size presets.
+
+``tiny`` is for tests (seconds on a CPU), ``small`` trains on a CPU in about an hour and is the
+bundled model, ``paper`` has the paper's sizes (appendix "Auto-regressive flow matching":
+1 AdaLN block, hidden 1024, 16 heads, MLP 4096, dropout 0.2; head 16 blocks x 1792; d = 1024).
+
+Variants (the paper's Table abl_fm, same code paths):
+
+* ``mar``      R4, the full model: masked autoregressive iterative unmasking.
+* ``parallel`` R3: every token masked in training, all tokens predicted in one step.
+* ``pose``     R1: no VAE; tokens are raw per-frame pose targets (4 frames per token).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+from hoflow.config.strict import check_positive, from_dict, replace_nested, to_dict
+from hoflow.errors import InputError
+
+TEXT_DIMS = {"minilm": 384, "clip": 512, "hash": 64}
+VARIANTS = ("mar", "parallel", "pose")
+# The ODE solvers of :mod:`hoflow.sampling.ode` by name: the config checks a name without
+# importing the sampler (sampling sits above config); tests/test_config.py asserts they agree.
+SOLVER_NAMES = ("euler", "midpoint", "heun", "dopri5")
+
+
+@dataclass
+class FlowConfig:
+    """Flow-stage sizes and training / sampling settings (see the module docstring)."""
+
+    name: str = "small"
+    variant: str = "mar"              # 'mar' | 'parallel' | 'pose'
+    token_dim: int = 128              # 4 x 32 latents, or 4 frames x pose dims for 'pose'
+    num_tokens: int = 40              # L = N / 4 (160 frames)
+    # condition c = W_text e_text + W_bps e_bps
+    text_encoder: str = "minilm"      # 'minilm' | 'clip' | 'hash' (offline test encoder)
+    text_dim: int = 384
+    bps_dim: int = 4096
+    cond_drop: float = 0.2            # text dropped for classifier-free guidance
+    # MAR transformer
+    hidden: int = 256
+    depth: int = 1
+    heads: int = 4
+    mlp: int = 1024
+    dropout: float = 0.1
+    # flow head (SiT-style residual AdaLN MLP)
+    head_depth: int = 4
+    head_width: int = 512
+    time_embed: int = 256
+    # BERT-style corruption of masked positions
+    p_mask_token: float = 0.8
+    p_noise: float = 0.1              # remainder (0.1) left unchanged
+    min_mask_ratio: float = 0.0       # cosine schedule lower bound (MaskGIT)
+    # sampling defaults
+    iterations: int = 18
+    cfg: float = 1.5
+    solver: str = "heun"
+    ode_steps: int = 8
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (stored in checkpoints)."""
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "checkpoint config") -> "FlowConfig":
+        """Inverse of :meth:`to_dict`: missing keys take defaults; unknown keys and wrong
+        types are an :class:`~hoflow.errors.InputError` (as for the VAE's config)."""
+        return from_dict(cls, d, source).validate(source)
+
+    def validate(self, source: str = "FlowConfig") -> "FlowConfig":
+        """Check ranges and cross-field consistency; returns ``self`` or raises InputError."""
+        check_positive(self, source, ("token_dim", "num_tokens", "text_dim", "bps_dim",
+                                      "hidden", "heads", "mlp", "head_width", "time_embed",
+                                      "iterations", "ode_steps"))
+        check_positive(self, source, ("depth", "head_depth"), minimum=0)
+        for name in ("cond_drop", "dropout", "p_mask_token", "p_noise", "min_mask_ratio"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(source, name, "a probability in [0, 1]", got=getattr(self, name))
+        if self.p_mask_token + self.p_noise > 1.0:
+            raise InputError(source, "p_mask_token + p_noise", "at most 1",
+                             got=self.p_mask_token + self.p_noise)
+        if self.variant not in VARIANTS:
+            raise InputError(source, "variant", " or ".join(map(repr, VARIANTS)),
+                             got=repr(self.variant))
+        if self.text_encoder not in TEXT_DIMS:
+            raise InputError(source, "text_encoder", " or ".join(map(repr, TEXT_DIMS)),
+                             got=repr(self.text_encoder))
+        if self.text_dim != TEXT_DIMS[self.text_encoder]:
+            raise InputError(source, "text_dim", f"{TEXT_DIMS[self.text_encoder]} (the size "
+                             f"of the {self.text_encoder!r} text encoder)", got=self.text_dim)
+        if self.hidden % self.heads:
+            raise InputError(source, "hidden", f"a multiple of heads={self.heads}",
+                             got=self.hidden)
+        if self.solver not in SOLVER_NAMES:
+            raise InputError(source, "solver", f"one of {', '.join(SOLVER_NAMES)}",
+                             got=repr(self.solver))
+        if self.cfg < 0:
+            raise InputError(source, "cfg", "a guidance weight >= 0", got=self.cfg)
+        return self
+
+
+def _flow_tiny() -> FlowConfig:
+    # For tests: a training step in milliseconds on a CPU, with the offline hash text encoder.
+    return FlowConfig(name="tiny", text_encoder="hash", text_dim=64, bps_dim=4096, hidden=64,
+                      depth=1, heads=4, mlp=128, dropout=0.0, head_depth=2, head_width=64,
+                      time_embed=32, num_tokens=8, iterations=4, ode_steps=4)
+
+
+def _flow_small() -> FlowConfig:
+    # The bundled model: trains on a CPU in about an hour (the class defaults).
+    return FlowConfig(name="small")
+
+
+def _flow_paper() -> FlowConfig:
+    # The paper's sizes (CLIP text encoder, hidden 1024, head 16 x 1792).
+    return FlowConfig(name="paper", text_encoder="clip", text_dim=512, hidden=1024, depth=1,
+                      heads=16, mlp=4096, dropout=0.2, head_depth=16, head_width=1792,
+                      time_embed=256)
+
+
+FLOW_PRESETS: dict[str, Callable[[], FlowConfig]] = {
+    "tiny": _flow_tiny, "small": _flow_small, "paper": _flow_paper,
+}
+
+
+def get_flow_config(name: str, *, source: str = "--set", **overrides) -> FlowConfig:
+    """A preset by name with type-checked field overrides (``text_dim`` follows
+    ``text_encoder``); ``source`` names the overrides' origin in error messages."""
+    if name not in FLOW_PRESETS:
+        raise InputError("--preset", None, f"one of {sorted(FLOW_PRESETS)}", got=repr(name))
+    cfg = FLOW_PRESETS[name]()
+    if overrides:
+        cfg = replace_nested(cfg, overrides, source)
+    if "text_encoder" in overrides and "text_dim" not in overrides \
+            and cfg.text_encoder in TEXT_DIMS:
+        cfg = dataclasses.replace(cfg, text_dim=TEXT_DIMS[cfg.text_encoder])
+    if cfg.variant == "parallel" and "iterations" not in overrides:
+        cfg = dataclasses.replace(cfg, iterations=1)  # R3: all tokens at once, no autoregression
+    return cfg.validate(source)

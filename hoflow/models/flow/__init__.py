@@ -1,0 +1,16 @@
+"""The flow stage: a masked autoregressive transformer with a per-token flow-matching head.
+
+* :mod:`.conditioning` — frozen text encoders (``get_text_encoder``) and the condition
+  embedding ``c = W_text e_text + W_bps e_bps`` (:class:`ConditionEmbedding`)
+* :mod:`.mar` — the MAR backbone and :class:`FlowModel` (condition + backbone + head)
+* :mod:`.head` — :class:`FlowHead`, the SiT-style AdaLN MLP velocity ``v(x_τ, τ; h)``
+* :mod:`.masking` — masked-modelling corruption for training (cosine ratio, BERT-style)
+
+Its sizes are :class:`hoflow.config.FlowConfig`; sampling lives in :mod:`hoflow.sampling`.
+"""
+
+from hoflow.models.flow.conditioning import ConditionEmbedding, get_text_encoder
+from hoflow.models.flow.head import FlowHead
+from hoflow.models.flow.mar import FlowModel
+
+__all__ = ["FlowModel", "FlowHead", "ConditionEmbedding", "get_text_encoder"]
