@@ -14,3 +14,12 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+# tests/ mirrors the package (tests/hands/, tests/data/, ...); its support modules (_paths,
+# _hands, _tiny_store, _toy_training, fixtures/) sit at the top and import from any folder
+_TESTS = str(Path(__file__).resolve().parent)
+if _TESTS not in sys.path:
+    sys.path.insert(0, _TESTS)

@@ -2,13 +2,11 @@
 weights (model and EMA) for every trainer, a different seed does not, and a resumed run of
 the real trainers equals the uninterrupted one."""
 
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
 from _tiny_store import tiny_train_config, write_tiny_store  # noqa: E402
 
 

@@ -16,7 +16,7 @@ what :class:`hoflow.sampling.sampler.FastSampler` evaluates in place of ``FlowHe
 * **Prepacking** (CPU default): the weights are reordered once into oneDNN's blocked layout,
   so a linear over a few rows does not re-block the weight on every call.
 
-Tolerance (tests/test_fast_sampler.py): the fp32 fused head equals ``FlowHead.velocity`` to
+Tolerance (tests/sampling/test_fast_sampler.py): the fp32 fused head equals ``FlowHead.velocity`` to
 1e-5; bf16 sampling is within 5 % relative token RMS of fp32 on the tiny preset.
 """
 

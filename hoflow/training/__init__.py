@@ -1,7 +1,8 @@
 """Training infrastructure shared by the Inter-VAE and the flow model.
 
 * :mod:`.loop` — one ``Trainer`` for one CPU, one GPU, or many under ``torchrun`` (DDP)
-* :mod:`.checkpoint` — atomic, code-free checkpoints (``torch.load(weights_only=True)``)
+* :mod:`.rng` — per-rank RNG states for an exact resume (the checkpoint files themselves:
+  :mod:`hoflow.checkpoints`)
 * :mod:`.optim` — AdamW with linear warm-up + cosine decay, and the EMA of weights
 * :mod:`.distributed` — process-group set-up and a step-indexed global batch sampler
 * :mod:`.runs` — run-folder checks before anything loads (resume / --force rules) and seeding

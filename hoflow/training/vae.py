@@ -91,7 +91,7 @@ def train_vae(data: str | Path, out: str | Path, preset: str = "small", *,
     rest = {"right": model.hand_model.rest_joints[0].detach().cpu()}
     if cfg.object_relative == "full":
         # a global rotation of the whole sequence cancels exactly in the object's frame-0
-        # frame (tests/test_features.py): augmenting would only cost time
+        # frame (tests/models/test_features.py): augmenting would only cost time
         augment = False
     trainer = Trainer(model, vae_loss_fn, items, train, out, kind=KIND,
                       model_config=VAECheckpoint(cfg, hand).config_dict(),

@@ -16,15 +16,6 @@ from hoflow.models.vae.pointnet2 import (GroupingCache, PointNet2Encoder, ball_q
                                      compute_grouping, farthest_point_sample)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    # small ops are overhead-bound; one thread avoids contention on the shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _fps_numpy(points: np.ndarray, npoint: int) -> list[int]:
     """Textbook FPS from index 0: repeatedly take the point farthest from the chosen set."""
     chosen = [0]

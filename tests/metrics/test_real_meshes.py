@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import SHARED_DATA
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA
 MESHES = {
     "drill_0": ("oakink_novel/oakink_aligned/drill_0.ply", "proxy", True),
     "bowl_s107": ("oakink_novel/oakink_aligned/bowl_s107.ply", "boolean", False),

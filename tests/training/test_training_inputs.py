@@ -3,16 +3,13 @@ option (or file), exit 2, nothing written, and the options are checked before an
 is read (a missing --data / --checkpoint would otherwise be the error reported)."""
 
 import os
-import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
 
 from hoflow.cli import main as _cli_main
 
-sys.path.insert(0, str(Path(__file__).parent))
 from _tiny_store import write_tiny_store  # noqa: E402
 
 

@@ -287,7 +287,7 @@ def test_center_mesh_modes():
 
 # ---------------------------------------------------------------------- real object meshes
 
-SHARED_DATA = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data"
+from _paths import SHARED_DATA  # noqa: E402
 
 
 @pytest.mark.shared_data

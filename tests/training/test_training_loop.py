@@ -2,7 +2,6 @@ import math
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -11,8 +10,8 @@ from hoflow.errors import InputError, OutputExistsError
 from hoflow.checkpoints import load_checkpoint, save_checkpoint
 from hoflow.training.distributed import GlobalBatchSampler
 from hoflow.training.optim import EMA, warmup_cosine
+from _paths import TESTS
 
-sys.path.insert(0, str(Path(__file__).parent))
 from _toy_training import make_trainer  # noqa: E402
 
 
@@ -103,7 +102,7 @@ def test_checkpoint_never_unpickles_code(tmp_path):
 @pytest.mark.slow
 def test_ddp_two_ranks_match_single_process(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    root = Path(__file__).parent
+    root = TESTS
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
            str(root / "_toy_training.py"), str(tmp_path / "ddp")]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)

@@ -19,14 +19,6 @@ from hoflow.rotations import axis_angle_to_matrix, make_rigid
 B, N = 2, 8
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _right_batch(seed: int = 0) -> dict:
     """A right-hand batch in the HandItems format (object_rot / object_transl)."""
     g = torch.Generator().manual_seed(seed)

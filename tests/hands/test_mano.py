@@ -34,7 +34,7 @@ def mano_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module", autouse=True)
 def _print_max_error():
-    # `pytest -s tests/test_mano.py` prints the measured hoflow-vs-smplx errors at the end.
+    # `pytest -s tests/hands/test_mano.py` prints the measured hoflow-vs-smplx errors at the end.
     yield
     if MAX_ERR:
         print(f"\nmax |hoflow MANO - smplx.MANO| over {len(MAX_ERR)} configs: "

@@ -2,7 +2,7 @@
 held-out objects, overwrite refusal, and every dataset's fixtures through the store.
 
 References are independent of the store code: the source Sequences and loaders themselves
-(helpers shared with :mod:`tests.test_store`).
+(helpers shared with :mod:`test_store`).
 """
 
 import json
@@ -16,7 +16,8 @@ from hoflow.cli import main
 from hoflow.data.sequence import Sequence
 from hoflow.data.store import Store, StoreWriter
 from hoflow.errors import InputError, OutputExistsError
-from tests.test_store import F, SHARED, _pad, _sequences
+from test_store import F, SHARED, _pad, _sequences
+from _paths import REPO
 
 
 def _folder(tmp_path, seqs):
@@ -216,8 +217,8 @@ def test_dataset_fixtures_round_trip_through_the_store(dataset, tmp_path, monkey
     """Fixtures in each real format -> loader -> `hoflow data prepare` -> store == loader."""
     from hoflow.data import LOADERS
     from hoflow.data.splits import PROTOCOLS
-    from tests.fixtures import datasets as FX
-    from tests.fixtures.mano_fixture import write_fake_mano_dir
+    from fixtures import datasets as FX
+    from fixtures.mano_fixture import write_fake_mano_dir
     monkeypatch.delenv("HOFLOW_MANO_DIR", raising=False)
     opts: dict = {}
     if dataset == "grab":  # the test split's files carry full poses: no MANO needed
@@ -271,7 +272,7 @@ w.write_json = dying
 from hoflow.cli import main
 main({args!r})
 """
-    r = subprocess.run([sys.executable, "-c", script], cwd=Path(__file__).resolve().parents[1],
+    r = subprocess.run([sys.executable, "-c", script], cwd=REPO,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == -9, r.stderr
     split_dir = tmp_path / "killed" / "splits" / "train"

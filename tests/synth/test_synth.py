@@ -8,7 +8,6 @@ motion files are re-posed through their saved MANO parameters, not the generator
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import igl
 import numpy as np
@@ -21,8 +20,9 @@ from hoflow.synth.objects import FAMILIES, load_object_folder, make_object
 from hoflow.synth.prompts import INTENTS, make_prompt
 from hoflow.synth.trajectory import keyframe_path, min_jerk, rigid
 from hoflow.errors import InputError
+from _paths import SHARED_DATA
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = SHARED_DATA
 
 
 # ----------------------------------------------------------------------------- objects

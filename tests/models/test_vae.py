@@ -21,16 +21,6 @@ from hoflow.models.vae.losses import masked_l1
 from hoflow.rotations import axis_angle_to_matrix, make_rigid
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    # Tiny convolutions are overhead-bound: on a shared 2-core machine one thread is ~5x
-    # faster than two contending ones. Restored after this module.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def hand(tmp_path_factory):
     path = write_fake_mano(tmp_path_factory.mktemp("mano") / "MANO_RIGHT.pkl", "right", seed=2)

@@ -16,15 +16,6 @@ from hoflow.models import features as F
 B, N, P = 2, 4, 20
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    # small ops are overhead-bound; one thread avoids contention on the shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def hand(tmp_path_factory):
     path = write_fake_mano(tmp_path_factory.mktemp("mano") / "MANO_RIGHT.pkl", "right", seed=1)

@@ -14,7 +14,6 @@ import trimesh
 
 from hoflow.cli import main
 
-sys.path.insert(0, str(Path(__file__).parent))
 from _tiny_store import tiny_sequence  # noqa: E402
 
 

@@ -12,10 +12,11 @@ from scipy.spatial.transform import Rotation
 
 from hoflow.data import LOADERS, splits as S
 from hoflow.errors import InputError
-from tests.fixtures import datasets as F
-from tests.fixtures.mano_fixture import RIGHT_HANDS_MEAN, fake_mano_arrays, write_fake_mano_dir
+from fixtures import datasets as F
+from fixtures.mano_fixture import RIGHT_HANDS_MEAN, fake_mano_arrays, write_fake_mano_dir
+from _paths import SHARED_DATA
 
-SHARED = Path(os.environ.get("HOFLOW_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+SHARED = SHARED_DATA
 if not SHARED.is_dir():
     SHARED = Path("/work/shared/data")
 shared = pytest.mark.skipif(not SHARED.is_dir(), reason="shared/data not present")

@@ -12,7 +12,7 @@ from hoflow.data import preprocess as P
 from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError
 from hoflow.hands.mano_arrays import MANO_REST_J0, expand_pca, mano_pca_basis
-from tests.test_sequence import cube, make_seq
+from test_sequence import cube, make_seq
 
 
 def spinning_seq(n=13, fps=30.0, omega=0.9):
@@ -147,7 +147,7 @@ def test_mirror_maps_geometry_across_x_plane_and_is_an_involution():
 
 
 def test_label_contact_thresholds_the_nearest_hand_vertex():
-    from tests.test_sequence import _WristOnlyHand
+    from test_sequence import _WristOnlyHand
 
     seq = make_seq(n=4, hands=("right",))
     h = seq.hands["right"]

@@ -1,12 +1,6 @@
 """HandModel.kinematics (joints only, no skinning) equals forward() for every model."""
 
-import sys
-from pathlib import Path
-
-import pytest
 import torch
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 def _models(tmp_path):

@@ -20,7 +20,7 @@ H = 0.0525        # object: the cube [-H, H]^3
 
 
 # the 3 cm sphere 'hand' (pose ignored) of the evaluate-CLI tests
-from test_evaluate_cli import R_HAND, SphereHand  # noqa: E402
+from _hands import R_HAND, SphereHand  # noqa: E402
 
 assert R_HAND == R
 

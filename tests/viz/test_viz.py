@@ -13,7 +13,6 @@ import base64
 import gzip
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +26,7 @@ from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.errors import InputError, OutputExistsError
 from hoflow.hands import load_hand
 from hoflow.viz.scene import build_scene
+from _paths import REPO
 
 N_FRAMES, FPS, RADIUS = 12, 10.0, 0.04
 THRESH = 0.0045
@@ -282,7 +282,7 @@ def test_export_obj_sequence_and_command(tmp_path, scene, motion_file, mano_dir,
     assert "glb" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not Path(__file__).resolve().parents[1].joinpath(
+@pytest.mark.skipif(not REPO.joinpath(
     "hoflow/assets/builtin_hand_right.npz").is_file(), reason="built-in hand asset not built")
 def test_builtin_hand_default_path(tmp_path, hand):
     from hoflow.viz import sequence_to_html
