@@ -22,7 +22,7 @@ _GEOM = _CORE | {"geometry", "hands"}
 _DATA = _GEOM | {"data"}
 # area -> areas it may import (itself always allowed). The chain, from the ground up:
 #   errors, utils <- rotations, config, checkpoints <- geometry, hands <- data
-#   <- models, metrics, viz <- synth, sampling <- pipeline, training <- commands <- cli
+#   <- models, metrics, viz, refine <- synth, sampling <- pipeline, training <- commands <- cli
 ALLOWED: dict[str, set[str]] = {
     "version": set(),
     "errors": set(),
@@ -38,10 +38,11 @@ ALLOWED: dict[str, set[str]] = {
     "viz": _DATA | {"metrics"},
     "synth": _DATA | {"metrics"},
     "sampling": _DATA | {"models"},
-    "pipeline": _DATA | {"models", "sampling", "metrics", "viz"},
-    "training": _DATA | {"models", "sampling", "metrics", "synth"},
+    "refine": _DATA,
+    "pipeline": _DATA | {"models", "sampling", "metrics", "viz", "refine"},
+    "training": _DATA | {"models", "sampling", "metrics", "synth", "refine"},
     "commands": _DATA | {"models", "sampling", "metrics", "viz", "synth", "pipeline",
-                         "training"},
+                         "training", "refine"},
     "cli": _BASE | {"commands"},
     "__main__": {"cli"},
 }

@@ -44,6 +44,11 @@ MODULES = [
     "hoflow.data.sequence", "hoflow.data.store", "hoflow.data.store.format",
     "hoflow.data.store.reader", "hoflow.data.store.records", "hoflow.data.store.writer",
     "hoflow.data.store.files", "hoflow.synth", "hoflow.viz",
+    "hoflow.synth.objects_large", "hoflow.synth.bimanual", "hoflow.synth.twohand",
+    "hoflow.synth.build", "hoflow.synth.build_two", "hoflow.synth.slots", "hoflow.metrics.hand_hand",
+    "hoflow.refine", "hoflow.refine.core", "hoflow.refine.batch", "hoflow.refine.energy",
+    "hoflow.refine.rig", "hoflow.refine.sdf", "hoflow.refine.select", "hoflow.refine.optim",
+    "hoflow.config.refine", "hoflow.hands.regions",
 ]
 
 

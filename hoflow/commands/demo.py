@@ -1,4 +1,5 @@
-"""``hoflow demo``: the whole job on embedded defaults (bundled model, a built-in mug)."""
+"""``hoflow demo``: the whole job on embedded defaults (bundled model, a built-in mug; samples
+refined unless ``--no-refine``)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ EXAMPLES = """examples:
   hoflow demo                              # writes hoflow_demo/ (motion files + index.html)
   hoflow demo --text "pour from the bottle" --object-family bottle --num-samples 4 --force
   hoflow demo --out /tmp/demo --force
+  hoflow demo --no-refine --out /tmp/raw --force   # the model's raw output, unrefined
 
 Open the printed index.html in any browser (it works offline, from file://).
 """
@@ -60,9 +62,11 @@ def run(args: argparse.Namespace) -> int:
                                         mano_dir=args.mano_dir)
     done = write_outputs(pipe, [(args.text.strip(), obj)], args.out, names=names,
                          **output_options(args))
+    refined = (f", refinement {sum(done.refine_seconds) / max(1, done.sequences):.2f} s"
+               if done.refined else "; raw output, not refined")
     print(f"demo: {done.sequences} sample(s) of '{args.text}' in "
-          f"{time.perf_counter() - t0:.1f} s (sampling {done.seconds_per_sequence:.2f} s "
-          f"per sequence)")
+          f"{time.perf_counter() - t0:.1f} s (per sequence: sampling "
+          f"{done.seconds_per_sequence:.2f} s{refined})")
     for f in done.files:
         print(f"  motion file: {f}")
     if done.viewer is not None:

@@ -29,6 +29,10 @@ EXAMPLES = """protocols (--protocol):
   Both report SD_rms (reference: RMS per-vertex distance between samples of one prompt, m)
   and SD_squared (the paper's squared form, m^2). Full table: hoflow/metrics/protocols.py.
 
+The table's first line (and the report's "refinement", per file "refined") says which motion
+it measures: refined (hoflow generate / demo / sample by default), raw model output
+(--no-refine), mixed, or not recorded (dataset files, older files).
+
 examples:
   hoflow evaluate samples/ --out metrics.json
   hoflow evaluate a.npz b.npz --protocol latenthoi --out metrics_latenthoi.json --force

@@ -3,8 +3,8 @@
 Everything the user gave is checked before the model loads (option ranges while the command
 line is parsed; then the checkpoint path, every mesh, the MANO files for ``--hand mano`` and
 the output folder and file names), so a bad input fails in a fraction of a second, not after
-the ~7 s model load or a minute of sampling. The run itself (sampling, motion files,
-metrics.json, viewer page) is :func:`hoflow.pipeline.outputs.write_outputs`.
+the ~7 s model load or a minute of sampling. The run itself (sampling, refinement, motion
+files, metrics.json, viewer page) is :func:`hoflow.pipeline.outputs.write_outputs`.
 """
 
 from __future__ import annotations
@@ -15,21 +15,32 @@ import time
 from pathlib import Path
 
 from hoflow.commands._prompts import read_prompt_rows
+from hoflow.config.refine import RefineConfig   # torch-free
 from hoflow.errors import HoflowError, InputError, stage
 from hoflow.utils.checks import (MAX_ODE_STEPS, MAX_SAMPLES, MAX_STEPS, SEED_MAX, arg_type,
                                  float_in, frames_value, int_in, seed_value)
 
-EXAMPLES = """examples:
+MAX_REFINE_STEPS = 10_000   # refinement optimiser steps
+REFINE_STEPS = RefineConfig().iterations   # the default
+
+EXAMPLES = f"""examples:
   hoflow generate --text "pour water from the bottle" --object bottle.obj --num-samples 4
   hoflow generate --text "lift the mug" --object mug.ply --scale 0.001 --out out/mug --force
   hoflow generate --prompts requests.csv --num-samples 2 --skip-bad      # rows: text,mesh
   hoflow generate --text "pass the box" --object box.stl --checkpoint runs/flow/last.pt \\
       --steps 18 --cfg 1.5 --solver heun --device cuda
+  hoflow generate --text "lift the mug" --object mug.obj --no-refine     # raw model output
+  hoflow generate --text "lift the mug" --object mug.obj --refine-steps 100
 
 --steps is the number of unmasking iterations (the paper's 18); --ode-steps the flow-head
-ODE steps per iteration; both at least 1. Each sample is written as a motion file (.npz, see
-README), plus index.html (a self-contained viewer) and metrics.json (contact, penetration,
-Phy per sample). --force replaces only files hoflow wrote, never other files in --out.
+ODE steps per iteration; both at least 1. Every sample is then refined (on by default): its
+hand poses are optimised against penetrating the object, missing contact while the object
+moves, hand-hand penetration and jitter, staying close to what the model generated
+(--refine-steps optimiser steps, default {REFINE_STEPS}; --no-refine: the raw model output). Each
+sample is written as a motion file (.npz, see README; its metadata records the refinement
+settings), plus index.html (a self-contained viewer) and metrics.json (contact, penetration,
+Phy per sample, refined and raw side by side). --force replaces only files hoflow wrote,
+never other files in --out.
 """
 
 # = hoflow.pipeline.BUNDLED's names (not imported: hoflow.pipeline pulls in torch)
@@ -57,6 +68,15 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mano-dir", default=None)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
     p.add_argument("--bf16", action="store_true", help="bfloat16 sampling")
+    ref = p.add_mutually_exclusive_group()
+    ref.add_argument("--no-refine", action="store_true",
+                     help="write the raw model output (default: refine each sample against "
+                          "penetration, missing contact and jitter)")
+    ref.add_argument("--refine-steps", type=arg_type(int_in, "--refine-steps", 1,
+                                                     MAX_REFINE_STEPS),
+                     default=None, metavar="N",
+                     help=f"refinement optimiser steps, 1..{MAX_REFINE_STEPS} (default "
+                          f"{REFINE_STEPS})")
     p.add_argument("--no-view", action="store_true", help="skip the viewer page")
     p.add_argument("--no-metrics", action="store_true", help="skip the metrics summary")
     p.add_argument("--force", action="store_true",
@@ -83,7 +103,15 @@ def output_options(args: argparse.Namespace) -> dict:
             "ode_steps": args.ode_steps, "cfg": args.cfg, "solver": args.solver,
             "frames": args.frames, "bf16": args.bf16, "force": args.force,
             "metrics": not args.no_metrics, "view": not args.no_view, "hand": args.hand,
-            "mano_dir": args.mano_dir}
+            "mano_dir": args.mano_dir, "refine": refine_option(args)}
+
+
+def refine_option(args: argparse.Namespace):
+    """``write_outputs``' ``refine`` from --no-refine / --refine-steps: False (raw), True (the
+    defaults) or the settings dict (``RefineConfig.from_dict``)."""
+    if args.no_refine:
+        return False
+    return True if args.refine_steps is None else {"iterations": args.refine_steps}
 
 
 def check_outputs(out: Path, stems: list[str], args: argparse.Namespace) -> None:
@@ -172,9 +200,12 @@ def run(args: argparse.Namespace) -> int:
                                         mano_dir=args.mano_dir)
     done = write_outputs(pipe, requests, args.out, names=stems, **output_options(args))
     n = done.sequences
+    refined = (f", refined in {sum(done.refine_seconds):.2f} s" if done.refined
+               else " (raw, not refined)")
     print(f"generated {n} sequence(s) in {done.generation_seconds:.2f} s "
-          f"({done.seconds_per_sequence:.2f} s each; {time.perf_counter() - t0:.1f} s "
-          f"total) -> {args.out}" + (f"; viewer: {done.viewer}" if done.viewer else ""))
+          f"({done.seconds_per_sequence:.2f} s each){refined}; "
+          f"{time.perf_counter() - t0:.1f} s total -> {args.out}"
+          + (f"; viewer: {done.viewer}" if done.viewer else ""))
     if done.failed:
         print(f"hoflow generate: metrics failed for {len(done.failed)} of {n} file(s) (see "
               f"{Path(args.out) / 'metrics.json'}); the motion files are written",

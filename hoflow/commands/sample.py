@@ -13,6 +13,9 @@ EXAMPLES = """examples:
   hoflow sample --checkpoint runs/flow/last.pt --data data/store --split test --num-samples 4 \\
       --out samples/test
   hoflow evaluate samples/test --out samples/test/eval.json     # the paper's metrics
+  hoflow sample --checkpoint runs/flow/last.pt --data data/store --no-refine --out samples/raw
+
+Samples are refined (contact-aware, see hoflow generate --help) unless --no-refine.
 """
 
 
@@ -42,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
     names = [f"{i:03d}_{slug(t)}_{o.name}" for i, (t, o) in enumerate(pairs)]
     done = write_outputs(pipe, pairs, args.out, names=names, **output_options(args))
     print(json.dumps({"sequences": done.sequences,
-                      "seconds_per_sequence": done.seconds_per_sequence}))
+                      "seconds_per_sequence": done.seconds_per_sequence,
+                      "refined": done.refined,
+                      "refine_seconds": sum(done.refine_seconds or [])}))
     print(f"wrote {done.sequences} motion files to {args.out}; "
           f"run `hoflow evaluate {args.out}` for the full metric table")
     return 0

@@ -15,10 +15,12 @@ strict: an unknown key or a wrongly typed value is a one-line
   (:data:`FLOW_PRESETS`, :func:`get_flow_config`)
 * :mod:`.train`  — optimisation: :class:`TrainConfig` (``TrainConfig.for_stage('vae' |
   'flow')``: the defaults of ``hoflow train``)
+* :mod:`.refine` — the contact-aware refinement after decoding: :class:`RefineConfig`
 """
 
 from hoflow.config.flow import (FLOW_PRESETS, SOLVER_NAMES, TEXT_DIMS, VARIANTS, FlowConfig,
                                 get_flow_config)
+from hoflow.config.refine import RefineConfig
 from hoflow.config.strict import (apply_overrides, check_positive, from_dict, replace_nested,
                                   to_dict)
 from hoflow.config.train import OPTION_NAMES, STAGE_DEFAULTS, TrainConfig
@@ -27,7 +29,8 @@ from hoflow.config.vae import (VAE_PRESETS, PointNetConfig, VAEConfig, VAELossCo
 
 __all__ = [
     "FLOW_PRESETS", "OPTION_NAMES", "SOLVER_NAMES", "STAGE_DEFAULTS", "TEXT_DIMS", "VAE_PRESETS",
-    "VARIANTS", "FlowConfig", "PointNetConfig", "TrainConfig", "VAEConfig", "VAELossConfig",
+    "VARIANTS", "FlowConfig", "PointNetConfig", "RefineConfig", "TrainConfig", "VAEConfig",
+    "VAELossConfig",
     "apply_overrides", "check_positive", "from_dict", "get_flow_config", "get_vae_config",
     "replace_nested", "to_dict",
 ]

@@ -4,7 +4,9 @@ the protocol.
 
 Per sequence (one row): for each present hand ``r`` / ``l``: IV (cm^3), ID (cm), CR (fraction),
 hand area M (cm^2, mean posed open-hand area over <= 16 evaluated frames); both-hand means IV / ID / CR (mean over the
-hands present); IVU (cm, pooled formula); Phy (fraction); Phy_moving (exact protocol only).
+hands present); IVU (cm, pooled formula); Phy (fraction); Phy_moving (exact protocol only);
+with both hands, hand-hand interpenetration IV_hh (cm^3) and ID_hh (cm)
+(:mod:`hoflow.metrics.hand_hand`; NaN with one hand).
 Hand vertices come from ``HandModel`` forward passes on the sequence's MANO parameters; the
 exact protocol uses ``hand.sealed_faces()``, latenthoi the plain ``hand.faces`` (as the
 reference). Objects are posed by ``object_pose`` (world-from-object); metric structures are
@@ -19,6 +21,12 @@ Per dataset (``metadata['dataset']``, else 'all'): the mean of each per-sequence
 as the reference does; exact: NaN values are skipped per metric), IVU pooled again from the
 dataset means, SD/OD over the dataset's prompt groups (prompt = object name + text),
 ``num_approximate`` (sequences flagged approximate) and ``IV_methods`` (count per method).
+
+Which motion the numbers are of (from each file's ``metadata['refine']``, written by
+:mod:`hoflow.pipeline`): per sequence ``refined`` (True: refined by :mod:`hoflow.refine`, False:
+the model's raw output, None: not recorded, e.g. dataset files); per report ``refinement``
+('refined' | 'raw' | 'mixed' | 'not recorded') and ``refinement_counts``; the table's first
+line says it too.
 """
 
 from __future__ import annotations
@@ -35,6 +43,9 @@ from hoflow.metrics.contact import (APPROXIMATE_METHODS, ObjectEvaluator, evalua
                                     iv_method, ivu, mesh_area_cm2, moving_frames,
                                     object_displacement, phy, reduce_hand)
 from hoflow.metrics.diversity import diversity_by_prompt
+from hoflow.metrics.hand_hand import MISSING as HAND_HAND_MISSING
+from hoflow.metrics.hand_hand import UNITS as HAND_HAND_UNITS
+from hoflow.metrics.hand_hand import hand_hand_frames, reduce_hand_hand
 from hoflow.metrics.protocols import get_protocol
 
 __all__ = ["UNITS", "SequenceEvaluator", "find_motion_files", "evaluate_files", "format_table",
@@ -45,9 +56,10 @@ UNITS = {
     "Phy": "fraction (0-1)",
     "Phy_moving": "fraction (0-1)", "M": "cm^2", "penetrating_frames": "fraction (0-1)",
     "SD_rms": "m", "SD_squared": "m^2", "SD_squared_per_vertex": "m^2", "OD_rms": "m",
+    **HAND_HAND_UNITS,
 }
-TABLE_COLUMNS = ("IV_r", "IV_l", "ID_r", "ID_l", "CR_r", "CR_l", "IVU", "Phy", "Phy_moving",
-                 "SD_rms")
+TABLE_COLUMNS = ("IV_r", "IV_l", "IV_hh", "ID_r", "ID_l", "ID_hh", "CR_r", "CR_l", "IVU", "Phy",
+                 "Phy_moving", "SD_rms")
 _SIDE = {"right": "r", "left": "l"}
 
 
@@ -132,10 +144,12 @@ class SequenceEvaluator:
         per_hand = {}
         all_verts = []
         methods: list[str] = []
+        world = {}
         for side in seq.hands:
             verts = self.hand_vertices(seq, side)
             model = self.hands[side]
             all_verts.append(verts)
+            world[side] = verts
             faces_open = model.faces.cpu().numpy()
             faces = model.sealed_faces().cpu().numpy() if p.volume == "exact" else faces_open
             fm = ev.evaluate(verts[idx], faces, poses, show_progress=self.show_progress)
@@ -164,6 +178,13 @@ class SequenceEvaluator:
             row["Phy"] = phy(cr_r, cr_l, None, rule=p.phy_rule)
             row["Phy_moving"] = (phy(cr_r, cr_l, moving_frames(disp, p, dt), rule=p.phy_rule)
                                  if dt else float("nan"))
+        if len(world) == 2:   # hand-hand interpenetration, sealed surfaces (metrics.hand_hand)
+            sealed = {s: self.hands[s].sealed_faces().cpu().numpy() for s in world}
+            row.update(reduce_hand_hand(hand_hand_frames(
+                world["right"][idx], sealed["right"], world["left"][idx], sealed["left"],
+                volume=p.volume != "none")))
+        else:
+            row.update(HAND_HAND_MISSING)
         row["IV_method"] = iv_method(methods)
         row["approximate"] = bool(ev.approximate_mesh or APPROXIMATE_METHODS & set(methods))
         row["mesh_repairs"] = ev.mesh_repairs
@@ -213,7 +234,8 @@ def evaluate_files(paths: list[Path], hands, protocol: str = "exact",
         row, verts = se.evaluate(seq)
         dataset = str(seq.metadata.get("dataset", "all")) or "all"
         prompt = f"{seq.object.name} | {seq.text}"
-        rows.append({"path": str(path), "dataset": dataset, "prompt": prompt, **row})
+        rows.append({"path": str(path), "dataset": dataset, "prompt": prompt,
+                     "refined": refine_state(seq.metadata), **row})
         by_dataset.setdefault(dataset, []).append(rows[-1])
         key = (dataset, prompt, verts.shape[1])
         groups.setdefault(dataset, {}).setdefault(key, []).append(verts)
@@ -223,9 +245,27 @@ def evaluate_files(paths: list[Path], hands, protocol: str = "exact",
         datasets[name] = _aggregate(drows, g, prot)
     thr = prot.contact_threshold if contact_threshold is None else contact_threshold
     units = {k: _unit(k) for d in datasets.values() for k in d if _unit(k)}
+    label, counts = refinement_label([r["refined"] for r in rows])
     return {"protocol": prot.name, "protocol_settings": asdict(prot),
-            "contact_threshold_m": thr, "units": units, "datasets": datasets,
-            "sequences": rows}
+            "contact_threshold_m": thr, "refinement": label, "refinement_counts": counts,
+            "units": units, "datasets": datasets, "sequences": rows}
+
+
+def refine_state(metadata: dict) -> bool | None:
+    """True if a motion file's metadata records a refinement (``metadata['refine']`` a dict of
+    settings), False if it records none (``False``: raw model output), None if it says
+    nothing (dataset files, files written before refinement existed)."""
+    r = metadata.get("refine") if isinstance(metadata, dict) else None
+    return True if isinstance(r, dict) else (False if r is False else None)
+
+
+def refinement_label(states: list) -> tuple[str, dict]:
+    """'refined' | 'raw' | 'not recorded' when every file agrees, else 'mixed'; and the counts
+    {'refined': n, 'raw': n, 'not recorded': n}."""
+    counts = {"refined": states.count(True), "raw": states.count(False),
+              "not recorded": sum(s is None for s in states)}
+    present = [k for k, n in counts.items() if n]
+    return (present[0] if len(present) == 1 else "mixed"), counts
 
 
 def _fmt(v) -> str:
@@ -234,11 +274,19 @@ def _fmt(v) -> str:
     return f"{v:.4g}"
 
 
+_MOTION = {"refined": "refined (hoflow.refine)", "raw": "raw model output (not refined)",
+           "not recorded": "refinement not recorded (dataset or older files)"}
+
+
 def format_table(report: dict) -> str:
     """Markdown table: one row per dataset, the headline columns with units."""
     head = ["dataset", "n"] + [f"{c} ({_unit(c)})".replace(" (fraction (0-1))", " (0-1)")
                                for c in TABLE_COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    if "refinement" in report:   # which motion: refined, raw model output, mixed, unknown
+        c = report.get("refinement_counts", {})
+        lines.insert(0, "motion: " + _MOTION.get(report["refinement"], "mixed (" + ", ".join(
+            f"{n} {k}" for k, n in c.items() if n) + ")"))
     for name, d in report["datasets"].items():
         cells = [name, str(d["num_sequences"])] + [_fmt(d.get(c)) for c in TABLE_COLUMNS]
         lines.append("| " + " | ".join(cells) + " |")

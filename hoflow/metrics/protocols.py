@@ -39,6 +39,13 @@ IVU                 (IV_r+IV_l) / (CR_r M_r + CR_l      same formula (the refere
                     the dataset means
 SD                  ``SD_rms`` and ``SD_squared``       ``SD_rms``: mean pairwise Euclidean
                     both reported                       distance / sqrt(T V), frames [::10]
+IV_hh, ID_hh        both hands only (NaN with one):     same computation (the reference has
+(hand-hand)         IV_hh cm^3 = volume of sealed       none), on its 50 frames
+                    right ∩ sealed left (boolean),
+                    ID_hh cm = deepest vertex of either
+                    hand inside the other; means over
+                    interpenetrating frames (0 if none)
+                    (:mod:`hoflow.metrics.hand_hand`)
 ==================  ==================================  =====================================
 
 Decimation: the reference calls trimesh's ``simplify_quadratic_decimation(1000)`` (trimesh

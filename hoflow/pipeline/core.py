@@ -8,10 +8,14 @@
 Steps: load + validate the mesh (metres; centred on its bounding box, as training objects
 are), sample 1024 canonical points, BPS-encode them, embed the prompt with the checkpoint's
 frozen text encoder, run the iterative unmasking sampler (CFG, flow head on finalised tokens
-only), un-standardise the tokens, decode them with the frozen Inter-VAE decoders, and return
-:class:`hoflow.data.sequence.Sequence` objects in the VAE's scene frame (default
-``object_relative='full'``: frame-0 object pose = identity, i.e. the mesh as given; older
-'translation' checkpoints: frame-0 object translation at the origin, the data's world axes).
+only), un-standardise the tokens, decode them with the frozen Inter-VAE decoders, refine each
+decoded sequence's hand parameters against penetration, missing contact and jitter
+(:func:`hoflow.refine.refine_sequences`; on by default, ``refine=False`` returns the decoder's
+raw output), and return :class:`hoflow.data.sequence.Sequence` objects in the VAE's scene frame
+(default ``object_relative='full'``: frame-0 object pose = identity, i.e. the mesh as given;
+older 'translation' checkpoints: frame-0 object translation at the origin, the data's world
+axes). Each sequence's ``metadata["refine"]`` records the refinement settings and its energy
+summary, or is ``False`` for raw output.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from hoflow.models.codec import decode_motion
 from hoflow.models.flow.conditioning import get_text_encoder
 from hoflow.models.flow.mar import FlowModel
 from hoflow.models.vae import build_vae
+from hoflow.pipeline.outputs import refine_config
 from hoflow.utils.checks import check_sampling
 from hoflow.utils.device import resolve_device
 
@@ -49,9 +54,10 @@ def bundled_checkpoint(name: str = "small") -> Path:
 class GenerationStats:
     """Timing and work of the last ``generate`` call."""
 
-    seconds: float = 0.0
+    seconds: float = 0.0          # sampling + decoding (s), refinement excluded
     sequences: int = 0
     head_rows: int = 0
+    refine_seconds: float = 0.0   # refinement (s), 0 when off
     extra: dict = field(default_factory=dict)
 
 
@@ -59,10 +65,11 @@ class Pipeline:
     """A trained flow model + its frozen Inter-VAE, ready to generate."""
 
     def __init__(self, flow: FlowModel, vae, checkpoint: GeneratorCheckpoint,
-                 device: torch.device, source: str = "checkpoint"):
+                 device: torch.device, source: str = "checkpoint", mano_dir: str | None = None):
         """``flow`` / ``vae`` (None for pose tokens): loaded models on ``device``;
         ``checkpoint``: their description (token statistics, hands, fps; its weights are not
-        kept); ``source``: the checkpoint path, recorded in each sequence's metadata."""
+        kept); ``source``: the checkpoint path, recorded in each sequence's metadata;
+        ``mano_dir``: the MANO files, for a MANO checkpoint's refinement hand models."""
         self.flow, self.vae, self.device = flow, vae, device
         self.checkpoint = checkpoint.without_weights()
         self.cfg: FlowConfig = flow.cfg
@@ -72,8 +79,10 @@ class Pipeline:
         self.hands = tuple(checkpoint.hands)
         self.hand_kind = checkpoint.hand
         self.source = source
+        self.mano_dir = mano_dir
         self.last_stats = GenerationStats()
         self._samplers: dict[str, object] = {}
+        self._refine_hands: dict[str, object] = {}
 
     def sampler(self, precision: str = "fp32"):
         """The fused fast sampling path (:class:`hoflow.sampling.FastSampler`), cached."""
@@ -101,7 +110,7 @@ class Pipeline:
             vae = build_vae(ck.vae.config, ck.vae.hand, mano_dir)
             vae.load_state_dict(ck.vae.weights)
             vae = vae.to(dev).eval()
-        return cls(flow.to(dev).eval(), vae, ck, dev, source=str(path))
+        return cls(flow.to(dev).eval(), vae, ck, dev, source=str(path), mano_dir=mano_dir)
 
     # ------------------------------------------------------------------------ inputs
     def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
@@ -111,27 +120,27 @@ class Pipeline:
         return prepare_object(mesh, name=name, scale=scale, seed=seed)
 
     # ------------------------------------------------------------------------ generation
-    @torch.no_grad()
     def generate(self, text: str, mesh, num_samples: int = 1, seed: int = 0, **kw
                  ) -> list[Sequence]:
-        """K samples for one prompt and one object (one batch)."""
+        """K samples for one prompt and one object (one batch); the options of
+        :meth:`generate_many` (``refine=True`` by default)."""
         obj = self.prepare_object(mesh, name=kw.pop("name", None), scale=kw.pop("scale", None))
         return self.generate_many([(text, obj)], num_samples=num_samples, seed=seed, **kw)[0]
 
     def generate_to(self, requests: list[tuple[str, object]], out: str | Path, **kw):
         """Generate for (prompt, mesh) ``requests`` and write the motion files, metrics.json
         and the viewer page into folder ``out``: :func:`hoflow.pipeline.outputs.write_outputs`
-        (its keyword options; returns its :class:`~hoflow.pipeline.outputs.GenerationRun`)."""
+        (its keyword options, ``refine=True`` by default: refined motion files, raw and refined
+        metrics; returns its :class:`~hoflow.pipeline.outputs.GenerationRun`)."""
         from hoflow.pipeline.outputs import write_outputs
         return write_outputs(self, requests, out, **kw)
 
-    @torch.no_grad()
     def generate_many(self, requests: list[tuple[str, object]], num_samples: int = 1,
                       seed: int = 0, iterations: int | None = None, cfg: float | None = None,
                       solver: str | None = None, steps: int | None = None,
                       frames: int | None = None, hands: tuple[str, ...] | None = None,
-                      bf16: bool = False, progress=None, max_batch: int = 64
-                      ) -> list[list[Sequence]]:
+                      bf16: bool = False, progress=None, max_batch: int = 64,
+                      refine=True) -> list[list[Sequence]]:
         """Many (prompt, mesh) requests x K samples, batched.
 
         Sample k of request r uses the generator seeded ``seed + 1000·r + k``, so a sample
@@ -139,8 +148,65 @@ class Pipeline:
         ``max_batch`` rows at a time (memory stays bounded for large K); ``progress(done,
         total)`` counts unmasking iterations over all batches. Settings out of range (see
         :func:`hoflow.utils.checks.check_sampling`) raise InputError before any work.
+
+        ``refine``: True (default) refines every sample (:meth:`refine`, default
+        :class:`~hoflow.config.RefineConfig`); a RefineConfig (or a dict of its settings) sets
+        it up; False returns the decoder's raw output (``metadata["refine"] = False``),
+        bit-identical to hoflow before refinement existed for the same seed and settings.
         """
+        cfg_refine = refine_config(refine)
         check_sampling(num_samples, seed, iterations, steps, cfg, frames)
+        if cfg_refine is not None:
+            self.refine_hands(hands)   # a broken MANO file fails before sampling
+        results = self._sample_raw(requests, num_samples, seed, iterations, cfg, solver, steps,
+                                   frames, hands, bf16, progress, max_batch)
+        if cfg_refine is None:
+            return results
+        flat = self.refine([s for row in results for s in row], cfg_refine, seed=seed)
+        it = iter(r.sequence for r in flat)
+        return [[next(it) for _ in row] for row in results]
+
+    def refine_hands(self, sides=None) -> dict:
+        """side -> HandModel of the checkpoint's hand kind (``builtin``, or ``mano`` from
+        ``mano_dir``) on the pipeline's device, for ``sides`` (default: the sides the
+        checkpoint generates); each side loaded once and kept."""
+        from hoflow.hands import load_hand
+
+        for s in sides or self.hands:
+            if s not in self._refine_hands:
+                self._refine_hands[s] = load_hand(self.hand_kind, side=s,
+                                                  mano_dir=self.mano_dir).to(self.device)
+        return self._refine_hands
+
+    def refine(self, seqs: list[Sequence], refine=True, seed: int | None = 0,
+               progress=None) -> list:
+        """Refine decoded sequences (:func:`hoflow.refine.refine_sequences`, batched over
+        frames and samples on the pipeline's device) -> one
+        :class:`~hoflow.refine.RefineResult` per sequence (``.sequence``: the refined copy,
+        its ``metadata["refine"]`` the settings and energy summary; ``.energies_before`` /
+        ``.energies_after``; ``.seconds``). ``refine``: True | RefineConfig | dict (as in
+        :meth:`generate_many`; False is refused: raw sequences need no call); ``seed``:
+        recorded in the summary (the refinement draws no random numbers); ``progress(done,
+        total)``: after each optimiser step. Adds the time to ``last_stats.refine_seconds``."""
+        from hoflow.refine import refine_sequences
+
+        cfg = refine_config(refine)
+        if cfg is None:
+            raise InputError("refine", None, "True, a RefineConfig or a dict of its settings "
+                             "(raw output: generate_many(refine=False))", got=refine)
+        seqs = list(seqs)
+        hands = self.refine_hands(sorted({side for s in seqs for side in s.hands}))
+        t0 = time.perf_counter()
+        with torch.enable_grad():
+            out = refine_sequences(seqs, hands, cfg, device=self.device,
+                                   generator_seed=seed, progress=progress)
+        self.last_stats.refine_seconds += time.perf_counter() - t0
+        return out
+
+    @torch.no_grad()
+    def _sample_raw(self, requests, num_samples, seed, iterations, cfg, solver, steps, frames,
+                    hands, bf16, progress, max_batch) -> list[list[Sequence]]:
+        """:meth:`generate_many` without refinement (the settings checked already)."""
         t0 = time.perf_counter()
         c = self.cfg
         L = c.num_tokens if frames is None else _tokens_for(frames, c.num_tokens)
@@ -196,7 +262,8 @@ class Pipeline:
                           "sampler": {"iterations": iterations or c.iterations,
                                       "cfg": c.cfg if cfg is None else cfg,
                                       "solver": solver or c.solver,
-                                      "steps": steps or c.ode_steps}}))
+                                      "steps": steps or c.ode_steps},
+                          "refine": False}))
         self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), head_rows)
         return results
 

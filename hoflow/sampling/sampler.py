@@ -55,7 +55,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
                   orders: Tensor | None = None, finalised_only: bool = True,
                   cfg_schedule: str = "constant", num_tokens: int | None = None,
                   progress=None, counts: list[int] | None = None,
-                  velocity=None) -> SampleOutput:
+                  velocity=None, guide=None) -> SampleOutput:
     """Generate token sequences for B conditions.
 
     Args:
@@ -70,6 +70,12 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
             compare with the reference sampler of ``benchmarks/sampler_variants.py``).
         velocity: optional ``callable(x (N, D), tau (N,), cond (N, C)) -> (N, D)`` used in
             place of ``model.head.velocity`` (the same function, computed faster).
+        guide: optional sampling-time guidance ``callable(it, total, tokens (B, L, D),
+            final (B, L) bool) -> (B, L, D)``, called after iteration ``it`` of ``total``
+            with the tokens so far (finalised ones set, the rest 0) and which are final; the
+            returned values replace the final tokens (the others are kept) and are what the
+            following iterations see (e.g. :class:`hoflow.sampling.guidance.PenetrationGuide`).
+            None (default): no call, the result bit-identical to sampling without the hook.
     """
     cfgm = model.cfg
     head_velocity = model.head.velocity if velocity is None else velocity
@@ -132,6 +138,10 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         # keep only the finalised ones (the last n_cur - n_next of the slice)
         fin = pos[:, k - (n_cur - n_next):]
         tokens.scatter_(1, fin[..., None].expand(-1, -1, D), x1[:, k - (n_cur - n_next):])
+        if guide is not None:
+            final = (ranks >= n_next)[..., None]
+            tokens = torch.where(final, guide(it, len(counts) - 1, tokens, final[..., 0])
+                                 .to(tokens.dtype), tokens)
         if progress is not None:
             progress(it + 1, len(counts) - 1)
     return SampleOutput(tokens, head_rows, len(counts) - 1, len(counts) - 1)

@@ -22,7 +22,20 @@ holding frame has a contact ratio (share of hand vertices with signed distance <
 below the support plane. A sequence failing a gate is rejected and redrawn (up to
 ``max_tries`` times); a slot whose grasp budget (``max_grasp_attempts`` placements) runs out
 stays empty, and an object that never yields a grasp is given up after its first empty slot.
-The report counts grasp-attempt and sequence rejections.
+The report counts grasp-attempt and sequence rejections, also per intent and hand set
+(``drawn:<intent>/<hands>``, ``ok:...``, ``rejected:...:<reason>`` counts).
+
+Hands (``hands``): 'right' (one-hand intents with the right hand: exactly the files of earlier
+versions), 'left' (the same intents with the left hand, mirrored grasps), 'both' (two-hand
+sequences only: bimanual intents on large objects, hand-overs on the others) or 'mix' (the
+default): procedural objects are the 12 one-hand families with every 4th object a large one
+(:mod:`hoflow.synth.objects_large`; every 2nd for 'both'); a large object (a large family, or
+a mesh of ``objects_dir`` too wide for one hand, :func:`~hoflow.synth.objects_large.needs_two_hands`)
+gets bimanual sequences, the others a right-hand (60 %, a quarter of them prompting "with the
+right hand"), left-hand (20 %) or hand-over (20 %) sequence per slot, so about half the
+sequences use the left hand or both. Every motion file's metadata holds the ``intent`` and,
+except with 'right', the ``hands`` in use (build: :mod:`hoflow.synth.build`,
+:mod:`hoflow.synth.build_two`).
 """
 
 from __future__ import annotations
@@ -30,6 +43,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -38,14 +52,12 @@ import torch
 
 from hoflow.errors import InputError, OutputExistsError
 from hoflow.geometry.contact import CONTACT_THRESHOLD
-from hoflow.synth.gates import MAX_PENETRATION, MIN_CONTACT_RATIO, gate_protocol, quality_gates
+from hoflow.synth.build import GENERATOR
+from hoflow.synth.slots import HAND_SET, HAND_CHOICES, LARGE_EVERY, build_slot, slot_mode
+from hoflow.synth.gates import MAX_PENETRATION, MIN_CONTACT_RATIO, gate_protocol
 from hoflow.synth.prompts import INTENTS
 from hoflow.utils.io import atomic_write_text, nearest_existing, remove_empty_dirs
 
-# Provenance tag in every motion file's metadata and the manifest. It names the package as it
-# was when the format was fixed (hoflow.data.synth, now hoflow.synth); kept so files stay
-# bit-identical to those written before the move.
-GENERATOR = "hoflow.data.synth"
 
 
 @dataclass
@@ -64,6 +76,7 @@ class SynthConfig:
     max_grasp_attempts: int = 40     # grasp placements tried per sequence slot
     max_tries: int = 4               # sequences drawn per slot when quality gates reject them
     intents: tuple = INTENTS
+    hands: str = "mix"               # 'mix' | 'right' | 'left' | 'both' (module docstring)
 
 
 # ----------------------------------------------------------------------------- per process
@@ -86,12 +99,30 @@ def _hand(cfg: SynthConfig):
     return _CACHE[key]
 
 
+def _left_hand(cfg: SynthConfig):
+    """The left hand model's GraspHand: the mirror image of the right one's (built once)."""
+    key = (cfg.hand, cfg.mano_dir, "left")
+    if key not in _CACHE:
+        from hoflow.hands import load_hand
+        from hoflow.synth.grasp_hand import GraspHand
+        _CACHE[key] = GraspHand.mirrored(_hand(cfg), load_hand(cfg.hand, side="left",
+                                                                mano_dir=cfg.mano_dir))
+    return _CACHE[key]
+
+
 def _objects_list(cfg: SynthConfig) -> list:
-    """Object specs: ('procedural', family) or ('file', path), for indices 0..num_objects-1."""
+    """Object specs: ('procedural', family), ('large', family) or ('file', path), for
+    indices 0..num_objects-1."""
     from hoflow.synth.objects import FAMILIES, MESH_SUFFIXES
+    from hoflow.synth.objects_large import LARGE_FAMILIES
     if cfg.objects_dir is None:
         fams = list(FAMILIES)
-        return [("procedural", fams[i % len(fams)]) for i in range(cfg.num_objects)]
+        every = LARGE_EVERY.get(cfg.hands)
+        if every is None:
+            return [("procedural", fams[i % len(fams)]) for i in range(cfg.num_objects)]
+        large = list(LARGE_FAMILIES)
+        return [("large", large[(i // every) % len(large)]) if i % every == every - 1 else
+                ("procedural", fams[(i - i // every) % len(fams)]) for i in range(cfg.num_objects)]
     folder = Path(cfg.objects_dir)
     if not folder.is_dir():
         raise InputError(folder, None, "a folder of mesh files (--objects)", got="no such folder")
@@ -106,96 +137,21 @@ def _make_object(spec, cfg: SynthConfig, index: int):
     kind, what = spec
     if kind == "procedural":
         return make_object(what, np.random.default_rng([cfg.seed, index]))
-    return load_object_file(what, max_extent=0.3)
+    if kind == "large":
+        from hoflow.synth.objects_large import make_large_object
+        return make_large_object(what, np.random.default_rng([cfg.seed, index]))
+    # two-hand runs take larger meshes too (bimanual); one-hand runs up to 30 cm
+    return load_object_file(what, max_extent=0.3 if cfg.hands in ("right", "left") else 0.45)
 
 
 def _category(spec) -> str:
-    return spec[1] if spec[0] == "procedural" else Path(spec[1]).stem
+    return Path(spec[1]).stem if spec[0] == "file" else spec[1]
 
 
 def file_name(index: int, category: str, k: int) -> str:
     """Motion file name of sample ``k`` of object ``index``: '<index>_<category>_<k>.npz'."""
     safe = "".join(c if c.isalnum() else "-" for c in category)[:32]
     return f"{index:05d}_{safe}_{k:03d}.npz"
-
-
-# ----------------------------------------------------------------------------- one sequence
-
-def hand_params_from_rigid(H: np.ndarray, j0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N,4,4) world-from-rest-hand -> MANO (global_orient (N,3), transl (N,3)).
-
-    The hand model applies x -> R (x - J0) + J0 + transl, so transl = t - J0 + R J0.
-    """
-    from scipy.spatial.transform import Rotation
-    R, t = H[:, :3, :3], H[:, :3, 3]
-    go = Rotation.from_matrix(R).as_rotvec()
-    return go, t - j0 + R @ j0
-
-
-def posed_hand(gh, traj, grasp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Finger poses (N,45) and hand vertices (N,V,3) in the world and object frames.
-
-    One forward pass per distinct closure value (the hand is rigid otherwise), then each
-    frame's world-from-rest-hand transform; equal to running the model on the MANO params.
-    """
-    delta = grasp.hand_pose - grasp.open_pose
-    poses = grasp.open_pose[None] + traj.closure[:, None] * delta[None]
-    uniq, inv = np.unique(traj.closure, return_inverse=True)
-    rest = gh.forward(grasp.open_pose[None] + uniq[:, None] * delta[None])[inv.ravel()]
-    H = traj.hand_pose_rigid
-    world = np.einsum("nij,nvj->nvi", H[:, :3, :3], rest) + H[:, None, :3, 3]
-    O = traj.object_pose
-    local = np.einsum("nji,nvj->nvi", O[:, :3, :3], world - O[:, None, :3, 3])
-    return poses, world, local
-
-
-def build_sequence(obj, sampler, gh, evaluator, rng: np.random.Generator, cfg: SynthConfig,
-                   counts: dict):
-    """Draw one sequence of ``obj``; returns (Sequence, stats) or (None, reason). ``counts``
-    accumulates grasp-attempt and gate rejection reasons."""
-    from scipy.spatial.transform import Rotation
-
-    from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
-    from hoflow.synth.prompts import make_prompt
-    from hoflow.synth.trajectory import plan_trajectory, rigid
-
-    grasp, reasons = sampler.sample(rng, cfg.max_grasp_attempts)
-    for k, v in reasons.items():
-        counts["grasp_" + k] = counts.get("grasp_" + k, 0) + v
-    if grasp is None:
-        return None, "no_grasp"
-    intent = cfg.intents[int(rng.integers(len(cfg.intents)))]
-    yaw = Rotation.from_rotvec([0, 0, rng.uniform(0, 2 * np.pi)]).as_matrix()
-    xy = rng.uniform(-0.05, 0.05, 2)
-    z = cfg.table_z - obj.vertices[:, 2].min()         # yaw keeps heights: lowest vertex on plane
-    O0 = rigid(yaw, np.array([xy[0], xy[1], z]))
-    reach = float(np.linalg.norm(np.concatenate([obj.vertices, grasp.vertices]), axis=1).max())
-    traj = plan_trajectory(intent, O0, grasp.hand_in_object, grasp.approach_dir, rng, reach,
-                           table_z=cfg.table_z, num_frames=cfg.num_frames, fps=cfg.fps)
-    poses, hv_world, hv_local = posed_hand(gh, traj, grasp)
-    go, transl = hand_params_from_rigid(traj.hand_pose_rigid, gh.j0)
-    ok, why, stats, contact = quality_gates(hv_local, hv_world, traj.object_pose, traj.holding,
-                                            evaluator, gh.hand.faces.cpu().numpy(),
-                                            obj.vertices, cfg.table_z)
-    if not ok:
-        counts["gate_" + why] = counts.get("gate_" + why, 0) + 1
-        return None, why
-    prompt = make_prompt(intent, obj.name, rng, obj.category)
-    hp = HandParams(global_orient=go, hand_pose=poses, transl=transl, betas=np.zeros(10),
-                    flat_hand_mean=True, pca_expanded=True,
-                    hand_model="mano" if cfg.hand == "mano" else "builtin",
-                    rest_wrist=gh.j0, contact=contact)
-    stats.update(grasp_attempts=int(grasp.attempts), fingers_in_contact=int(grasp.finger_contact.sum()),
-                 grasp_penetration_mm=round(grasp.max_penetration * 1000, 3),
-                 lift_mm=round(float(traj.object_pose[:, 2, 3].max() - O0[2, 3]) * 1000, 1))
-    meta = {"dataset": "synthetic", "up_axis": "z", "table_z": cfg.table_z, "intent": intent,
-            "object_category": obj.category, "object_source": obj.source,
-            "object_params": obj.params, "phases": {k: list(v) for k, v in traj.phases.items()},
-            "quality": stats, "generator": GENERATOR}
-    seq = Sequence(fps=cfg.fps, text=prompt,
-                   object=ObjectInfo.from_mesh(obj.name, obj.vertices, obj.faces, seed=0),
-                   object_pose=traj.object_pose, hands={"right": hp}, metadata=meta)
-    return seq, stats
 
 
 # ----------------------------------------------------------------------------- one object
@@ -220,7 +176,10 @@ def _object_sequences(job) -> dict:
     counts: dict = {"sequences": 0, "resumed": 0, "failed_slots": 0, "gate_rejected": 0,
                     "grasp_attempts": 0, "grasp_rejected": 0}
     records = []
-    obj = sampler = evaluator = None
+    obj = evaluator = None
+    samplers: dict = {}
+    ghs: dict = {}
+    large = False
     made_any = False
     for k in range(cfg.per_object):
         path = motions / file_name(index, _category(spec), k)
@@ -230,7 +189,7 @@ def _object_sequences(job) -> dict:
             made_any = True
             continue
         if obj is None:
-            gh = _hand(cfg)
+            ghs["right"] = _hand(cfg)
             try:
                 obj = _make_object(spec, cfg, index)
             except InputError as e:     # a user mesh failing the scale check: skip it, say why
@@ -238,27 +197,50 @@ def _object_sequences(job) -> dict:
                 counts.setdefault("skipped", []).append(str(e))
                 counts["failed_slots"] += cfg.per_object - k
                 break
-            sampler = GraspSampler(gh, obj.vertices, obj.faces)
+            if spec[0] == "large" or (spec[0] == "file" and cfg.hands in ("mix", "both")):
+                from hoflow.synth.objects_large import needs_two_hands
+                large = spec[0] == "large" or needs_two_hands(obj)
+            samplers["right"] = GraspSampler(ghs["right"], obj.vertices, obj.faces,
+                                             max_res=64 if large else 40)
+            if cfg.hands != "right":
+                ghs["left"] = _left_hand(cfg)
+                samplers["left"] = samplers["right"].for_hand(ghs["left"])
             evaluator = ObjectEvaluator(obj.vertices, obj.faces, protocol=gate_protocol())
         rng = np.random.default_rng([cfg.seed, index, k])
+        mode, mention = slot_mode(cfg, large, rng)
         for _ in range(cfg.max_tries):
             c: dict = {}
-            seq, info = build_sequence(obj, sampler, gh, evaluator, rng, cfg, c)
+            t0 = time.perf_counter()
+            seq, info, intent = build_slot(mode, mention, obj, samplers, ghs, evaluator, rng,
+                                           cfg, c)
+            hs = HAND_SET[mode]
             for key, v in c.items():
                 counts[key] = counts.get(key, 0) + v
                 if key.startswith("grasp_"):
                     counts["grasp_attempts"] += v
+                    which = "ok" if key == "grasp_ok" else "rejected"
+                    counts[f"grasp_{which}:{hs}"] = counts.get(f"grasp_{which}:{hs}", 0) + v
                     if key != "grasp_ok":
                         counts["grasp_rejected"] += v
+            label = f"{intent or '-'}/{hs}"
+            counts["time_s:" + label] = counts.get("time_s:" + label, 0.0) + \
+                time.perf_counter() - t0
+            counts["drawn:" + label] = counts.get("drawn:" + label, 0) + 1
+            key = "ok:" + label if seq is not None else f"rejected:{label}:{info}"
+            counts[key] = counts.get(key, 0) + 1
             if seq is not None:
                 made_any = True
                 break
             if info == "no_grasp":      # the grasp budget is spent: redrawing rarely helps
                 break
+            if info == "no_second_grasp":   # hand-over: no clear receiving grasp; redraw
+                counts["second_grasp_failed"] = counts.get("second_grasp_failed", 0) + 1
+                continue
             counts["gate_rejected"] += 1
         if seq is None:
             counts["failed_slots"] += 1
-            if not made_any:            # no grasp at all on this object: give up on it
+            counts[f"failed_slots:{mode}"] = counts.get(f"failed_slots:{mode}", 0) + 1
+            if not made_any and mode != "handover":   # no grasp at all here: give up on it
                 counts["ungraspable_objects"] = counts.get("ungraspable_objects", 0) + 1
                 counts["failed_slots"] += sum(
                     1 for j in range(k + 1, cfg.per_object)
@@ -276,7 +258,8 @@ def _record(seq, path: Path, out_dir) -> dict:
     m = seq.metadata
     return {"file": str(Path(path).relative_to(out_dir)), "object": seq.object.name,
             "category": m.get("object_category"), "prompt": seq.text, "intent": m.get("intent"),
-            "seed": m.get("seed"), "frames": seq.num_frames, "quality": m.get("quality")}
+            "hands": list(seq.hands), "seed": m.get("seed"), "frames": seq.num_frames,
+            "quality": m.get("quality")}
 
 
 def _record_from_file(path: Path, out_dir) -> dict:
@@ -295,14 +278,17 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
     ``force`` is False, InputError when a partial run there used different settings.
     Returns the report dict that is also written to ``manifest.json``.
     """
-    import time
-
     from tqdm import tqdm
     if num_objects < 1 or per_object < 1:
         raise InputError("synth", "--num-objects/--per-object", "positive integers",
                          got=f"{num_objects}/{per_object}")
     cfg = SynthConfig(num_objects=num_objects, per_object=per_object, seed=seed,
                       objects_dir=str(objects_dir) if objects_dir else None, **overrides)
+    if cfg.hands not in HAND_CHOICES:
+        raise InputError("synth", "--hands", f"one of {', '.join(HAND_CHOICES)}", got=cfg.hands)
+    if ":" in cfg.hand and cfg.hands != "right":
+        raise InputError("synth", "--hands", "'right' with a custom hand model "
+                         "('module:callable' builds the right hand only)", got=cfg.hands)
     out = Path(out_dir)
     manifest, cfg_path = out / "manifest.json", out / "synth_config.json"
     cfg_json = json.dumps(asdict(cfg), sort_keys=True, indent=1)
@@ -353,6 +339,11 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
                          f"{counts.get('failed_slots', 0)} slots without a valid grasp"
                          + (f"; first skipped object: {why}" if why else "") + ")")
     drawn = made + counts.get("gate_rejected", 0)
+    seqs = [rec for r in results for rec in r["records"]]
+    sets = {}
+    for rec in seqs:
+        hs = "both" if len(rec["hands"]) == 2 else rec["hands"][0]
+        sets[hs] = sets.get(hs, 0) + 1
     report = {
         "generator": GENERATOR, "config": asdict(cfg),
         "num_sequences": made + counts.get("resumed", 0), "new_sequences": made,
@@ -361,10 +352,12 @@ def synthesize(out_dir: str | os.PathLike, num_objects: int, per_object: int,
         "grasp_rejection_rate": round(counts.get("grasp_rejected", 0) /
                                       max(1, counts.get("grasp_attempts", 0)), 4),
         "sequence_rejection_rate": round(counts.get("gate_rejected", 0) / max(1, drawn), 4),
+        "hand_sets": sets,
+        "left_or_both_share": round((len(seqs) - sets.get("right", 0)) / max(1, len(seqs)), 4),
         "counts": counts, "gates": {"max_penetration_m": MAX_PENETRATION,
                                     "min_holding_contact_ratio": MIN_CONTACT_RATIO,
                                     "contact_threshold_m": CONTACT_THRESHOLD},
-        "sequences": [rec for r in results for rec in r["records"]],
+        "sequences": seqs,
     }
     atomic_write_text(manifest, json.dumps(report, indent=1))
     return report

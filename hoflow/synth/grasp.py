@@ -37,6 +37,7 @@ Deterministic given the rng.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,16 +85,19 @@ class GraspSampler:
 
     Args:
         gh: :class:`GraspHand`.  vertices (V,3), faces (F,3): object mesh, canonical frame.
+        max_res: most grid nodes per axis (40: ~8 mm cells for 25 cm objects; the large
+            two-hand objects use 64, ~7 mm at 40 cm, so their 8 mm walls are resolved).
     """
 
-    def __init__(self, gh: GraspHand, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, gh: GraspHand, vertices: np.ndarray, faces: np.ndarray,
+                 max_res: int = 40):
         self.gh = gh
         self.v, self.f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
         self.exact = MeshSDF(self.v, self.f)
         ext = float((self.v.max(0) - self.v.min(0)).max())
-        # ~5 mm cells (at most 40^3 nodes, ~8 mm for the largest objects): the grid only
-        # guides the search, the acceptance test is exact.
-        res = int(np.clip(np.ceil((ext + 0.06) / 0.005), 24, 40))
+        # ~5 mm cells (at most max_res^3 nodes, ~8 mm for the largest objects at 40): the grid
+        # only guides the search, the acceptance test is exact.
+        res = int(np.clip(np.ceil((ext + 0.06) / 0.005), 24, max_res))
         self.grid = self._grid(res, padding=0.03, band=0.015)
         self.table_z = float(self.v[:, 2].min())
         tri = self.v[self.f]
@@ -102,6 +106,13 @@ class GraspSampler:
         self.face_normals = cr / np.maximum(2 * self.area[:, None], 1e-12)
         self.centroid = (tri.mean(1) * self.area[:, None]).sum(0) / self.area.sum()
         self.palm_weights = self._palm_faces()
+
+    def for_hand(self, gh: GraspHand) -> "GraspSampler":
+        """A sampler of the same object for another hand (e.g. the left one): the object's
+        distance structures are shared, not rebuilt."""
+        other = copy.copy(self)
+        other.gh = gh
+        return other
 
     def _grid(self, res: int, padding: float, band: float) -> SDFGrid:
         """SDF lattice over the bbox + padding. Nodes farther than ``band`` from the surface

@@ -35,7 +35,8 @@ class GraspHand:
 
     Attributes:
         palm_center (3,), palm_normal (3,) unit (direction the palm faces),
-        finger_dir (3,) unit (wrist -> middle knuckle), groups: finger name -> vertex indices,
+        finger_dir (3,) unit (wrist -> middle knuckle), lateral (3,) unit (little-finger ->
+        index-finger side, across finger_dir), groups: finger name -> vertex indices,
         open_pose (45,), paths: finger name -> (P,45) pose changes of a full closure (one path
         per long finger, several thumb paths toward different opposition targets),
         tables: finger name -> (P, LEVELS, |group|, 3) float32 group vertices along each path,
@@ -56,6 +57,7 @@ class GraspHand:
         # In a right hand, (toward thumb side) x (finger direction) is the palm direction.
         self.palm_normal = unit(np.cross(lat, d)) * (1.0 if self.side == "right" else -1.0)
         self.finger_dir = d
+        self.lateral = lat
         self.open_pose = np.zeros(45)
         limits = hand.joint_limits.detach().cpu().double().numpy()   # (15,3,2)
         self.paths = {f: self._finger_closure(f, limits)[None] for f in FINGERS[1:]}
@@ -98,6 +100,41 @@ class GraspHand:
         self.coarse_levels = np.arange(0, self.LEVELS, self.COARSE_STEP)
         self.coarse_tables = [np.ascontiguousarray(self.tables[f][k][self.coarse_levels, ::2])
                               for f in FINGERS for k in range(len(self.paths[f]))]
+
+    @classmethod
+    def mirrored(cls, other: "GraspHand", hand: HandModel, tol: float = 1e-4) -> "GraspHand":
+        """The other side's GraspHand as the x -> -x mirror image of ``other`` (built for the
+        opposite hand): every derived fact is mirrored (points ``x -> -x``, poses per joint
+        axis-angle ``(x, -y, -z)``, :mod:`hoflow.hands.mirror`), so left-hand grasps follow
+        exactly the right hand's distribution. ``hand`` must be the mirror model (the built-in
+        left hand; MANO's zero-beta pair): its open hand is checked against the mirrored one
+        (``tol`` metres), else the facts are derived from ``hand`` itself."""
+        from hoflow.hands.mirror import mirror_axis_angle
+        if hand.side == other.side:
+            raise ValueError(f"mirrored: {hand.side!r} hand for a {other.side!r} GraspHand")
+        m = np.array([-1.0, 1.0, 1.0])
+
+        def pose(p):
+            return mirror_axis_angle(p.reshape(p.shape[:-1] + (15, 3))).reshape(p.shape)
+
+        g = cls.__new__(cls)
+        g.hand, g.side = hand.eval(), hand.side
+        g.j0, g.palm_center = other.j0 * m, other.palm_center * m
+        g.palm_normal, g.finger_dir, g.lateral = (other.palm_normal * m, other.finger_dir * m,
+                                                  other.lateral * m)
+        g.open_pose = pose(other.open_pose)
+        g.paths = {f: pose(p) for f, p in other.paths.items()}
+        g.groups, g.pads = other.groups, other.pads
+        g.open_vertices = other.open_vertices * m
+        g.tables = {f: (t * m.astype(np.float32)) for f, t in other.tables.items()}
+        g.coarse_levels = other.coarse_levels
+        g.coarse_tables = [np.ascontiguousarray(t * m.astype(np.float32))
+                           for t in other.coarse_tables]
+        err = np.abs(g.forward(g.open_pose[None])[0] - g.open_vertices).max()
+        closed = g.forward((g.open_pose + g.paths["index"][0])[None])[0]
+        err = max(err, np.abs(closed - m * other.forward(
+            (other.open_pose + other.paths["index"][0])[None])[0]).max())
+        return g if err <= tol else cls(hand)
 
     # -- forward helpers ---------------------------------------------------------------------
     @torch.no_grad()

@@ -243,7 +243,8 @@ def test_metrics_json_carries_the_evaluators_notes(fake, box, tmp_path, monkeypa
         return {"CR": 0.1, "ID": 0.2, "IV": 0.3, "Phy": 0.5, **notes}, None
     monkeypatch.setattr(ev.SequenceEvaluator, "evaluate", evaluate)
     out = tmp_path / "o"
-    rc = main(_gen(box, out, "--no-view", "--num-samples", "2"))
+    # raw output: one evaluation per file (refined runs: tests/commands/test_refine_cli.py)
+    rc = main(_gen(box, out, "--no-view", "--num-samples", "2", "--no-refine"))
     rows = json.loads((out / "metrics.json").read_text())["metrics"]
     assert rows[0] == {"file": "lift_the_box_box_0.npz", "CR": 0.1, "ID": 0.2, "IV": 0.3,
                        "Phy": 0.5, **notes}
@@ -256,7 +257,8 @@ def test_metrics_json_carries_the_evaluators_notes(fake, box, tmp_path, monkeypa
     monkeypatch.setattr(ev.SequenceEvaluator, "evaluate", lambda self, seq: (
         {"CR": 0.1, "ID": 0.2, "IV": 0.3, "Phy": 0.5}, None))
     assert main(_gen(box, out, "--no-view", "--force")) == 0
-    assert "IV_method" not in json.loads((out / "metrics.json").read_text())["metrics"][0]
+    row = json.loads((out / "metrics.json").read_text())["metrics"][0]
+    assert "IV_method" not in row and "IV_method" not in row["raw"]
 
 
 def test_hand_models_load_before_sampling(monkeypatch, box, tmp_path, capsys):

@@ -155,7 +155,8 @@ def test_grasp_is_deterministic_and_valid(grasp_hand, one_thread):
 
 @pytest.fixture(scope="module")
 def synth_run(tmp_path_factory):
-    """One CLI run on a user mesh folder (a bottle), 2 sequences."""
+    """One CLI run on a user mesh folder (a bottle), 2 right-hand sequences (``--hands right``:
+    the one-hand path these tests check; the two-hand mix is tests/synth/test_two_hands.py)."""
     from hoflow.cli import main
     root = tmp_path_factory.mktemp("synth")
     objs = root / "objs"
@@ -164,7 +165,7 @@ def synth_run(tmp_path_factory):
     trimesh.Trimesh(b.vertices, b.faces, process=False).export(objs / "bottle.obj")
     out = root / "out"
     rc = main(["data", "synth", "--out", str(out), "--objects", str(objs), "--num-objects", "1",
-               "--per-object", "2", "--seed", "3", "--quiet"])
+               "--per-object", "2", "--seed", "3", "--hands", "right", "--quiet"])
     assert rc == 0
     return out, objs
 
@@ -179,7 +180,7 @@ def test_cli_writes_motion_files_manifest_and_refuses_overwrite(synth_run, capsy
     assert rec["object"] == "bottle" and "bottle" in rec["prompt"] and rec["intent"] in INTENTS
     assert 0.0 <= man["grasp_rejection_rate"] < 1.0
     args = ["data", "synth", "--out", str(out), "--objects", str(objs), "--num-objects", "1",
-            "--per-object", "2", "--seed", "3", "--quiet"]
+            "--per-object", "2", "--seed", "3", "--hands", "right", "--quiet"]
     capsys.readouterr()
     assert main(args) == 2 and "--force" in capsys.readouterr().err
     before = {f.name: f.stat().st_mtime_ns for f in files}

@@ -1,0 +1,129 @@
+"""Settings of the contact-aware refinement (:func:`hoflow.refine.refine_sequences`):
+:class:`RefineConfig`, strict like every config here (``from_dict`` refuses unknown keys and
+wrongly typed values with a one-line :class:`~hoflow.errors.InputError`).
+
+Lengths are metres, speeds m/s, times seconds, angles radians. The energy's terms and what
+each weight multiplies are described in :mod:`hoflow.refine.energy`; the defaults are the
+"fast" setting chosen with ``benchmarks/refine.py`` (``benchmarks/results/refine_speed.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hoflow.config.strict import check_positive, from_dict, to_dict
+from hoflow.errors import InputError
+
+__all__ = ["RefineConfig", "OPTIMIZERS"]
+
+OPTIMIZERS = ("adam", "lbfgs", "adam+lbfgs")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Refinement settings (see :mod:`hoflow.refine` for the energy).
+
+    ``iterations`` 0 leaves every sequence as it is (the energies are still reported).
+    """
+
+    # -- optimiser ---------------------------------------------------------------------------
+    iterations: int = 30              # energy evaluations with a gradient, in all
+    # 'adam+lbfgs': Adam while some vertex is deeper than adam_until (at most iterations -
+    # lbfgs_steps steps), then L-BFGS with the rest; 'adam' / 'lbfgs' alone
+    optimizer: str = "adam+lbfgs"
+    lbfgs_steps: int = 10
+    adam_until: float = 0.001
+    # Adam step in metres for translations; rotations step lr / 0.1 m (wrist) and lr / 0.05 m
+    # (finger joints) radians, i.e. about the same displacement at the hand's extremities.
+    # Decays linearly to lr_final_fraction * lr over the Adam steps.
+    lr: float = 0.003
+    lr_final_fraction: float = 0.05
+    adam_beta1: float = 0.5           # little momentum: no overshoot when a hinge switches off
+    adam_beta2: float = 0.99
+    # Adam's eps, in energy per parameter unit: gradients well below it (a fraction of a mm of
+    # violation on a few vertices) take proportionally small steps, as in gradient descent,
+    # instead of Adam's full normalised step, so a hand that is nearly right is barely moved
+    adam_eps: float = 10.0
+    # corrections are linear between knots every knot_frames frames (1 = every frame): one
+    # knot sees the gradients of several frames, the correction cannot flicker
+    knot_frames: int = 2
+    # the watched vertices (near the object; the closest contact vertices) are chosen again
+    # at the current pose, and re-skinned exactly, every this many steps (0: at the start)
+    reselect_every: int = 8
+    # Adam's penetration term alternates between even and odd frames (about half the cost of
+    # a step), except in its last final_full_steps steps
+    alternate_frames: bool = True
+    final_full_steps: int = 5
+    # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
+    w_penetration: float = 10.0       # sum over hand vertices of relu(margin - d)^2
+    w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
+    w_hand_hand: float = 10.0         # sum over vertices of relu(margin - capsule distance)^2
+    w_velocity: float = 0.1           # |change of the correction between frames|^2
+    w_acceleration: float = 0.1       # |second difference of the correction|^2
+    w_transl: float = 0.05            # |translation correction|^2 (mm^2)
+    w_orient: float = 250.0           # |wrist rotation correction|^2 (rad^2)
+    w_pose: float = 50.0              # |finger pose correction|^2 (rad^2, 45 values)
+    w_joint_limits: float = 100.0     # squared excursion outside the model's joint limits
+    w_object: float = 1.0             # object correction prior (mm^2 and 100 x rad^2)
+    # -- geometry ----------------------------------------------------------------------------
+    penetration_margin: float = 0.0005  # hand vertices are pushed to d >= this
+    penetration_band: float = 0.008   # only vertices nearer than this (at selection) watched
+    contact_margin: float = 0.003     # contact vertices are pulled to d <= this
+    contact_reach: float = 0.03       # a hand farther than this from a held object is left
+    contact_vertices: int = 12        # k: the closest region vertices pulled, per hand+frame
+    hand_hand_margin: float = 0.001   # one hand's vertices vs the other's bone capsules
+    moving_speed: float = 0.03        # object surface speed above which it moves (m/s)
+    hold_padding: float = 0.15        # s: held frames extend this far around moving ones
+    smooth_vertices: int = 32         # vertices (with the 16 joints) in the smoothness terms
+    sdf_pitch: float = 0.002          # object SDF lattice spacing (coarsened for big objects)
+    sdf_max_points: int = 2_000_000   # lattice points at most
+    object_corrections: bool = False  # also correct the object pose on held frames
+    max_batch_frames: int = 4096      # rows (hand x frame) optimised together
+    # torch threads while refining on a CPU (0: leave torch's setting). Its ops are small:
+    # measured on the 2-core machine, 2 threads were no faster than 1 on a quiet machine and
+    # 10x slower (6.7 s against 0.66 s) while another process kept the other core busy
+    cpu_threads: int = 1
+
+    def validate(self, source: str = "RefineConfig") -> "RefineConfig":
+        """Check ranges; returns ``self`` or raises :class:`InputError` naming the field."""
+        check_positive(self, source, ("iterations", "smooth_vertices", "reselect_every",
+                                      "final_full_steps", "lbfgs_steps", "cpu_threads"),
+                       minimum=0)
+        check_positive(self, source, ("contact_vertices", "max_batch_frames", "sdf_max_points",
+                                      "knot_frames"))
+        check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
+                       + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
+                          "penetration_margin", "contact_margin", "hand_hand_margin",
+                          "hold_padding"], minimum=0)
+        for name in ("lr", "adam_beta2", "penetration_band", "contact_reach", "moving_speed",
+                     "sdf_pitch"):
+            if not getattr(self, name) > 0:
+                raise InputError(source, name, "a positive number", got=getattr(self, name))
+        for name in ("adam_beta1", "adam_beta2"):
+            if not getattr(self, name) < 1:
+                raise InputError(source, name, "a number in [0, 1)", got=getattr(self, name))
+        if self.optimizer not in OPTIMIZERS:
+            raise InputError(source, "optimizer", " or ".join(map(repr, OPTIMIZERS)),
+                             got=repr(self.optimizer))
+        if self.penetration_margin >= self.penetration_band:
+            raise InputError(source, "penetration_band", "more than penetration_margin "
+                             f"({self.penetration_margin:g} m)", got=self.penetration_band)
+        return self
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (recorded in each refined sequence's metadata)."""
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "refine config") -> "RefineConfig":
+        """Inverse of :meth:`to_dict`: missing keys take the defaults; an unknown key or a
+        wrongly typed value is an :class:`InputError` naming it; then validated."""
+        return from_dict(cls, data, source).validate(source)
+
+    @classmethod
+    def from_metadata(cls, refine_meta: dict, source: str = "metadata.refine") -> "RefineConfig":
+        """The config recorded in a refined sequence's ``metadata['refine']`` (its keys are
+        :meth:`to_dict`'s plus ``'summary'``, which is ignored here)."""
+        if not isinstance(refine_meta, dict):
+            raise InputError(source, None, "a dict", got=type(refine_meta).__name__)
+        return cls.from_dict({k: v for k, v in refine_meta.items() if k != "summary"}, source)

@@ -1,0 +1,29 @@
+"""Contact-aware refinement after decoding (issue 17): a differentiable optimisation of each
+sequence's hand parameters (per-frame wrist rotation, finger pose, translation; optionally
+small object-pose corrections on held frames), batched over frames and sequences.
+
+>>> from hoflow.refine import refine_sequences, RefineResult
+>>> from hoflow.config import RefineConfig
+>>> results = refine_sequences(seqs, {"right": load_hand("builtin")}, RefineConfig())
+>>> results[0].sequence, results[0].energies_after["max_penetration_mm"]
+
+The energy (:mod:`.energy`): penetration of hand vertices into the object (its signed
+distance from a precomputed lattice, :mod:`.sdf`, trilinear and differentiable), contact of
+the hand's pads and palm on frames where the object is held (it moves, so something holds it),
+hand-hand penetration (one hand's vertices against the other's bone capsules), smoothness of
+the correction (velocity and acceleration of joints and vertices), and a prior that keeps the
+result near the generated parameters and inside the model's joint limits. Adam (default) or
+L-BFGS; the hand is skinned only at the vertices each term needs (:mod:`.rig`), which is what
+keeps a 160-frame sequence well under a second on a 2-core CPU
+(``benchmarks/refine.py``).
+
+* :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
+* :mod:`.batch`  — rows, pairs and held frames of one batch
+* :mod:`.energy` — the terms
+* :mod:`.rig`    — kinematic chain and per-pair skinning (exact DQS for the built-in hand)
+* :mod:`.sdf`    — object SDF lattices (the metrics' robust path) and the trilinear lookup
+"""
+
+from hoflow.refine.core import RefineResult, object_lattice, refine_sequences
+
+__all__ = ["RefineResult", "refine_sequences", "object_lattice"]

@@ -1,0 +1,303 @@
+"""Everything the refinement's energy needs, set up once per batch of sequences (no gradient).
+
+A batch stacks every hand of every sequence frame by frame into **rows** (one hand in one
+frame), so the whole batch runs through one kinematic chain per step. Per row: the generated
+pose and translation, the shaped rest joints, the object pose, whether the object is held.
+Then the **pairs** (row, vertex) each term looks at, chosen at the generated pose:
+
+* penetration: every hand vertex within ``penetration_band`` of the object (or inside it);
+* contact: on held frames, every contact-region vertex (pads + palm) of each hand whose region
+  comes within ``contact_reach`` of the object;
+* smoothness: the rig's ``smooth_ids`` vertices of every row (with the 16 joints);
+* hand-hand (two hands): vertices of one hand within 6 mm of the other's capsules, at the
+  start (with each vertex's 2 nearest capsules).
+
+Held frames: the object's surface points (64 of ``object.points``) move at a speed (mean
+displacement between frames x fps, averaged over 5 frames) above ``moving_speed``; held =
+moving, widened by ``hold_padding`` seconds on both sides (the hand closes before a lift and
+opens after the put-down).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from hoflow.config.refine import RefineConfig
+from hoflow.refine.rig import (CAPSULE_SEGMENTS, HandRig, forward_kinematics, joint_params,
+                               outer_weights, segment_distance, skin_slots, unpose_lbs)
+from hoflow.refine.select import Slots, make_slots, select
+from hoflow.refine.sdf import SDFBank
+from hoflow.rotations import axis_angle_to_matrix
+
+__all__ = ["Batch", "held_frames", "knots", "HAND_HAND_BAND", "HAND_HAND_CAPSULES"]
+
+HAND_HAND_BAND = 0.006   # m: vertices this close to the other hand's capsules are watched
+HAND_HAND_CAPSULES = 2   # the other hand's capsules each watched vertex is tested against
+_SPEED_WINDOW = 5        # frames averaged in the object speed
+
+
+def knots(T: int, spacing: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation of ``T`` frames between knots every ``spacing`` frames (and at the
+    last frame): (left knot (T,), right knot (T,), weight of the right knot (T,)), knot
+    indices from 0."""
+    pos = np.unique(np.r_[np.arange(0, T, spacing), T - 1])
+    t = np.arange(T)
+    if len(pos) == 1:
+        z = np.zeros(T, np.int64)
+        return z, z, np.zeros(T)
+    left = np.clip(np.searchsorted(pos, t, side="right") - 1, 0, len(pos) - 2)
+    alpha = (t - pos[left]) / (pos[left + 1] - pos[left])
+    return left, left + 1, alpha
+
+
+def held_frames(seq, cfg: RefineConfig) -> np.ndarray:
+    """(T,) bool: frames where the object is held (moving, widened; module docstring)."""
+    T = seq.num_frames
+    if T < 2:
+        return np.zeros(T, bool)
+    pts = seq.object.points[:: max(1, len(seq.object.points) // 64)].astype(np.float64)
+    P = seq.object_pose.astype(np.float64)
+    w = np.einsum("tij,pj->tpi", P[:, :3, :3], pts) + P[:, None, :3, 3]
+    speed = np.linalg.norm(np.diff(w, axis=0), axis=-1).mean(1) * seq.fps      # (T-1,)
+    k = min(_SPEED_WINDOW, len(speed))
+    speed = np.convolve(speed, np.ones(k) / k, mode="same")
+    moving = np.zeros(T, bool)
+    moving[1:] |= speed > cfg.moving_speed
+    moving[:-1] |= speed > cfg.moving_speed
+    pad = int(round(cfg.hold_padding * seq.fps))
+    held = moving.copy()
+    for s in range(1, pad + 1):
+        held[s:] |= moving[:-s]
+        held[:-s] |= moving[s:]
+    return held
+
+
+class Batch:
+    """Rows, pairs and constants of one batch (see the module docstring).
+
+    Args:
+        seqs: the sequences. rigs: side -> :class:`HandRig` (one kind for the whole batch).
+        hands: side -> HandModel (the real models, run once at the generated pose).
+        bank: the objects' :class:`SDFBank`; ``object_ids[i]``: sequence i's lattice.
+    """
+
+    def __init__(self, seqs, rigs: dict[str, HandRig], hands, bank: SDFBank,
+                 object_ids: list[int], cfg: RefineConfig, device="cpu"):
+        self.seqs, self.cfg, self.bank, self.device = seqs, cfg, bank, device
+        self.kind = next(iter(rigs.values())).kind
+        self.rigs = rigs
+        f32 = dict(dtype=torch.float32, device=device)
+        cols: dict[str, list] = {k: [] for k in ("seq", "frame", "track", "go", "hp", "tr",
+                                                 "rest_j", "held", "objframe", "v0", "base_v",
+                                                 "kl", "kr", "ka")}
+        obj_knots: dict[str, list] = {"kl": [], "kr": [], "ka": []}
+        nk = nko = 0
+        knot_seq, obj_knot_seq = [], []
+        self.tracks: list[tuple[int, str]] = []        # (sequence, side) per track
+        self.frame_offset = []                          # first (seq, frame) index per sequence
+        poses, held_all, nf = [], [], 0
+        for i, s in enumerate(seqs):
+            held = held_frames(s, cfg)
+            held_all.append(held)
+            poses.append(s.object_pose)
+            self.frame_offset.append(nf)
+            T = s.num_frames
+            kl, kr, ka = knots(T, cfg.knot_frames)
+            for k, a in zip(("kl", "kr", "ka"), (kl + nko, kr + nko, ka)):
+                obj_knots[k].append(torch.as_tensor(a))
+            nko += int(kr.max()) + 1
+            obj_knot_seq += [i] * (int(kr.max()) + 1)
+            for side, hp in s.hands.items():
+                rig = rigs[side]
+                rest_v, rest_j = rig.rest(hp.betas, device)
+                tr = torch.as_tensor(hp.transl, **f32)
+                if hp.rest_wrist is not None:   # as Sequence.hand_output: keep the wrist
+                    tr = tr + torch.as_tensor(hp.rest_wrist, **f32) - rest_j[0]
+                if rig.kind == "lbs":   # the real model once: its vertices are unposed
+                    with torch.no_grad():
+                        v0 = s.hand_vertices(hands[side], side).float().to(device)
+                else:
+                    v0 = torch.zeros(T, 0, 3, device=device)
+                t_id = len(self.tracks)
+                self.tracks.append((i, side))
+                cols["seq"].append(torch.full((T,), i))
+                cols["frame"].append(torch.arange(T))
+                cols["track"].append(torch.full((T,), t_id))
+                cols["go"].append(torch.as_tensor(hp.global_orient, **f32))
+                cols["hp"].append(torch.as_tensor(hp.hand_pose, **f32))
+                cols["tr"].append(tr)
+                cols["rest_j"].append(rest_j.expand(T, 16, 3))
+                cols["held"].append(torch.as_tensor(held))
+                cols["objframe"].append(torch.arange(T) + nf)
+                cols["v0"].append(v0)
+                cols["base_v"].append(rest_v.expand(T, -1, 3))
+                for k, a in zip(("kl", "kr", "ka"), (kl + nk, kr + nk, ka)):
+                    cols[k].append(torch.as_tensor(a))
+                nk += int(kr.max()) + 1
+                knot_seq += [i] * (int(kr.max()) + 1)
+            nf += T
+        c = {k: torch.cat(v).to(device) for k, v in cols.items()}
+        self.row_seq, self.row_frame, self.row_track = c["seq"], c["frame"], c["track"]
+        self.go0, self.hp0, self.tr0, self.rest_j = c["go"], c["hp"], c["tr"], c["rest_j"]
+        self.row_held, self.row_objframe = c["held"], c["objframe"]
+        self.row_knots = (c["kl"], c["kr"], c["ka"].float())           # hand knots per row
+        self.num_knots = nk
+        ok = {k: torch.cat(v).to(device) for k, v in obj_knots.items()}
+        self.frame_knots = (ok["kl"], ok["kr"], ok["ka"].float())       # object knots
+        self.num_object_knots = nko
+        self.knot_seq = torch.as_tensor(knot_seq, dtype=torch.long, device=device)
+        self.object_knot_seq = torch.as_tensor(obj_knot_seq, dtype=torch.long, device=device)
+        self.num_rows, self.num_seqs, self.num_frames = len(self.row_seq), len(seqs), nf
+        self.frame_held = torch.as_tensor(np.concatenate(held_all), device=device)
+        P = torch.as_tensor(np.concatenate(poses), **f32)
+        self.obj_R0, self.obj_t0 = P[:, :3, :3], P[:, :3, 3]            # per (seq, frame)
+        self.frame_seq = torch.cat([torch.full((s.num_frames,), i) for i, s in
+                                    enumerate(seqs)]).to(device)
+        self.frame_obj = torch.as_tensor(object_ids, device=device)[self.frame_seq]
+        self.row_obj = self.frame_obj[self.row_objframe]
+        self.row_side_right = torch.as_tensor([self.tracks[t][1] == "right" for t in
+                                               self.row_track.tolist()], device=device)
+        # next row is the next frame of the same track (for temporal differences)
+        same = self.row_track[1:] == self.row_track[:-1]
+        self.next_ok = torch.cat([same, torch.zeros(1, dtype=torch.bool, device=device)])
+        self.rows_per_seq = torch.bincount(self.row_seq, minlength=self.num_seqs).float()
+        self.limits = torch.stack([rigs[self.tracks[t][1]].limits for t in
+                                   range(len(self.tracks))])[self.row_track]   # (R,15,3,2)
+        self._setup(c["v0"], c["base_v"])
+
+    # ------------------------------------------------------------------ helpers
+    def initial_fk(self) -> tuple[Tensor, Tensor]:
+        """World joint rotations and positions (R,16,3,3), (R,16,3) at the generated pose."""
+        pose = torch.cat([self.go0[:, None], self.hp0.view(-1, 15, 3)], 1)
+        return forward_kinematics(axis_angle_to_matrix(pose), self.rest_j, self.tr0)
+
+    def to_object(self, points: Tensor, frames: Tensor, R: Tensor | None = None,
+                  t: Tensor | None = None) -> Tensor:
+        """World points (P,3) -> the object frame of (sequence, frame) indices ``frames``
+        (P,); or slot lines (Rt,N,3) with ``frames`` (Rt,). ``R`` (F,3,3) / ``t`` (F,3):
+        world-from-object poses (default: the generated ones)."""
+        R = self.obj_R0 if R is None else R
+        t = self.obj_t0 if t is None else t
+        if points.dim() == 3:
+            return torch.bmm(points - t[frames][:, None], R[frames])
+        return ((points - t[frames])[:, None] @ R[frames])[:, 0]
+
+    # ------------------------------------------------------------------ vertices watched
+    def fill(self, sl: Slots) -> Slots:
+        """Attach skinning weights and bases (and start positions for 'lbs') to slots."""
+        tr = self.row_track[sl.rows][:, None]
+        sl.weights = self.all_weights[tr, sl.verts]
+        if self.kind == "dqs":
+            sl.base = self.base_v[sl.rows[:, None], sl.verts]
+        else:
+            sl.v0 = self.v0[sl.rows[:, None], sl.verts]
+            sl.base = unpose_lbs(self._params0, sl.rows, sl.weights, sl.v0)
+        return sl
+
+    def keypoints(self, params: Tensor, pos: Tensor) -> Tensor:
+        """(R,21,3) world keypoints: the 16 joint positions ``pos`` and the 5 fingertips."""
+        tips = skin_slots(self.kind, params, self.tips.rows, self.tips.weights, self.tips.base)
+        return torch.cat([pos, tips], 1)
+
+    def _setup(self, v0: Tensor, base_v: Tensor) -> None:
+        dev = self.device
+        R = self.num_rows
+        self.v0, self.base_v = v0, base_v
+        track_rig = [self.rigs[side] for _, side in self.tracks]
+        self.all_weights = torch.stack([r.weights for r in track_rig])        # (tr,V,16)
+        self.num_vertices = int(self.all_weights.shape[1])
+        R_w, pos = self.initial_fk()
+        self._params0 = (joint_params("lbs", R_w, pos, self.rest_j) if self.kind == "lbs"
+                         else None)
+        params0 = joint_params(self.kind, R_w, pos, self.rest_j)
+        # smoothness: the rig's smooth vertices on every row (the 5 tips first)
+        S = min(len(x.smooth_ids) for x in track_rig)
+        sm = torch.stack([x.smooth_ids[:S] for x in track_rig])[self.row_track]   # (R,S)
+        ones = lambda n: torch.ones(R, n, device=dev)                             # noqa: E731
+        self.smooth = self.fill(Slots(torch.arange(R, device=dev), sm, ones(S)))
+        self.tips = self.fill(Slots(torch.arange(R, device=dev), sm[:, :5], ones(5)))
+        with torch.no_grad():
+            xs = skin_slots(self.kind, params0, self.smooth.rows, self.smooth.weights,
+                            self.smooth.base)
+            self.track0 = torch.cat([pos, xs], 1) * 1e3                    # (R,16+S,3) mm
+            kp = torch.cat([pos, xs[:, :5]], 1)
+        # contact rows: held rows whose regions come within reach at the start
+        self.contact_rows = torch.cat([torch.nonzero((self.row_track == t) & self.row_held
+                                                     ).flatten() for t in range(len(self.tracks))])
+        self.pen, contact, dmin = select(self, params0, kp, self.obj_R0, self.obj_t0)
+        keep = self.contact_rows[dmin < self.cfg.contact_reach]
+        self.contact_rows = keep
+        self.contact = contact.take(torch.isin(contact.rows, keep))
+        self.hh = self._hand_hand(params0, kp)
+        self._reference(params0, R_w, pos)
+
+    def slot_sets(self) -> list[Slots]:
+        """Every slot set the energy skins (penetration buckets, contact, smooth, tips,
+        hand-hand)."""
+        return [*self.pen, self.contact, self.smooth, self.tips, self.hh]
+
+    def _reference(self, params: Tensor, R_w: Tensor, pos: Tensor) -> None:
+        with torch.no_grad():
+            for sl in (self.smooth, self.tips, self.hh):
+                sl.x_ref = skin_slots(self.kind, params, sl.rows, sl.weights, sl.base)
+            for sl in self.slot_sets():     # penetration / contact: exact from select()
+                sl.z = outer_weights(sl.weights, sl.x_ref)
+            self.ref = (R_w.detach(), pos.detach())
+
+    def refresh(self, params: Tensor, R_w: Tensor, pos: Tensor, oR: Tensor, ot: Tensor) -> None:
+        """At the current pose (``params`` from :func:`joint_params`, joints ``R_w`` / ``pos``,
+        object poses ``oR`` / ``ot``): choose the watched vertices again (:func:`select`) and
+        make the current pose the reference of :func:`skin_relative` (exact positions)."""
+        with torch.no_grad():
+            self.pen, self.contact, _ = select(self, params, self.keypoints(params, pos), oR, ot)
+            self._reference(params, R_w, pos)
+
+    def _hand_hand(self, params: Tensor, kp: Tensor) -> Slots:
+        """Vertices of each hand within :data:`HAND_HAND_BAND` of the other hand's capsules
+        at the start (rows where the two hands' capsules come that close)."""
+        dev = self.device
+        z = torch.zeros(0, dtype=torch.long, device=dev)
+        other = {t: u for t, (i, s) in enumerate(self.tracks)
+                 for u, (j, s2) in enumerate(self.tracks) if i == j and s != s2}
+        partner = torch.full((self.num_rows,), -1, dtype=torch.long, device=dev)
+        seg = torch.as_tensor(CAPSULE_SEGMENTS, device=dev)
+        rows_b, verts_b = [], []
+        with torch.no_grad():
+            for t_id, u_id in other.items():
+                rb = torch.nonzero(self.row_track == t_id).flatten()
+                ra = torch.nonzero(self.row_track == u_id).flatten()   # same frames, in order
+                partner[rb] = ra
+                rig_a, rig_b = self.rigs[self.tracks[u_id][1]], self.rigs[self.tracks[t_id][1]]
+                a0, a1 = kp[ra][:, seg[:, 0]], kp[ra][:, seg[:, 1]]                # (T,C,3)
+                # capsules of B against segments of A (sampled): rows where they come close
+                mid = 0.5 * (kp[rb][:, seg[:, 0]] + kp[rb][:, seg[:, 1]])          # (T,C,3)
+                gap = segment_distance(mid[:, :, None], a0[:, None], a1[:, None])  # (T,C,C)
+                reach = (rig_b.capsule_outer + 0.5 * (kp[rb][:, seg[:, 0]] - kp[rb][:, seg[:, 1]]
+                                                      ).norm(dim=-1))              # (T,C)
+                close = (gap - reach[..., None] - rig_a.capsule_radius).amin((1, 2)) < \
+                    HAND_HAND_BAND
+                V = self.num_vertices
+                for chunk in torch.split(torch.nonzero(close).flatten(), 16):
+                    sl = self.fill(Slots(rb[chunk], torch.arange(V, device=dev).expand(
+                        len(chunk), V), torch.ones(len(chunk), V, device=dev)))
+                    x = skin_slots(self.kind, params, sl.rows, sl.weights, sl.base)
+                    d = segment_distance(x[:, :, None], a0[chunk][:, None], a1[chunk][:, None])
+                    d = (d - rig_a.capsule_radius).min(-1).values                 # (c,V)
+                    r, v = torch.nonzero(d < HAND_HAND_BAND, as_tuple=True)
+                    rows_b.append(rb[chunk][r])
+                    verts_b.append(v)
+        out = make_slots(torch.cat(rows_b) if rows_b else z,
+                         torch.cat(verts_b) if verts_b else z)[0]
+        out = self.fill(out)
+        out.other = partner[out.rows]
+        # each watched vertex's nearest capsules of the other hand (at the start)
+        if len(out):
+            ra = out.other
+            x = skin_slots(self.kind, params, out.rows, out.weights, out.base)
+            a0, a1 = kp[ra][:, seg[:, 0]], kp[ra][:, seg[:, 1]]
+            d = segment_distance(x[:, :, None], a0[:, None], a1[:, None])          # (Rh,N,C)
+            out.bone = (d.topk(min(HAND_HAND_CAPSULES, d.shape[-1]), dim=-1,
+                               largest=False).indices,)
+        return out

@@ -1,0 +1,292 @@
+"""``refine_sequences``: the optimisation loop around :mod:`hoflow.refine.energy`, batching,
+the object lattices, and the refined sequences written back."""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+import torch
+
+from hoflow.config.refine import RefineConfig
+from hoflow.data.sequence import Sequence
+from hoflow.errors import InputError
+from hoflow.refine.batch import Batch
+from hoflow.refine.energy import ORIENT_SCALE, POSE_SCALE, Variables, evaluate, reselect
+from hoflow.refine.optim import BatchLBFGS, MaskedAdam, run_lbfgs
+from hoflow.refine.rig import HandRig
+from hoflow.refine.sdf import Lattice, SDFBank, build_lattice, mesh_key
+
+__all__ = ["RefineResult", "refine_sequences", "object_lattice"]
+
+_LATTICES: "OrderedDict[tuple, Lattice]" = OrderedDict()
+_LATTICE_CACHE = 8
+_RIGS: dict[tuple, HandRig] = {}
+
+
+@dataclass
+class RefineResult:
+    """One refined sequence.
+
+    ``sequence``: a new :class:`~hoflow.data.sequence.Sequence` with the refined hand
+    parameters (and object pose when object corrections are on), ``metadata['refine']`` =
+    ``cfg.to_dict()`` plus ``'summary'``; ``energies_before`` / ``energies_after``: term ->
+    value per frame (the weighted terms of :mod:`hoflow.refine.energy`: 'penetration',
+    'contact', 'hand_hand', 'velocity', 'acceleration', 'prior', 'joint_limits', 'object',
+    their 'total'; and the diagnostics, in mm, from the refinement's own lattice:
+    'max_penetration_mm' (deepest watched hand vertex), 'contact_gap_mm' / 'max_contact_gap_mm'
+    (mean / largest over held hand-frames of the k-th smallest region distance));
+    ``seconds``: this sequence's share of its batch's wall time (lattice build included);
+    ``iterations``: energy evaluations with a gradient (the batch's).
+    """
+
+    sequence: Sequence
+    energies_before: dict[str, float] = field(default_factory=dict)
+    energies_after: dict[str, float] = field(default_factory=dict)
+    seconds: float = 0.0
+    iterations: int = 0
+
+
+def object_lattice(obj, cfg: RefineConfig) -> Lattice:
+    """The SDF lattice of an :class:`~hoflow.data.sequence.ObjectInfo` (cached: the last
+    few distinct meshes, keyed by their arrays and the lattice settings)."""
+    key = (mesh_key(obj.vertices, obj.faces), cfg.sdf_pitch, cfg.sdf_max_points,
+           cfg.penetration_band)
+    if key in _LATTICES:
+        _LATTICES.move_to_end(key)
+        return _LATTICES[key]
+    lat = build_lattice(obj.vertices, obj.faces, pitch=cfg.sdf_pitch,
+                        padding=max(cfg.contact_reach, cfg.penetration_band) + 0.005,
+                        exact_within=cfg.penetration_band, max_points=cfg.sdf_max_points,
+                        name=str(obj.name or "object"))
+    _LATTICES[key] = lat
+    while len(_LATTICES) > _LATTICE_CACHE:
+        _LATTICES.popitem(last=False)
+    return lat
+
+
+def _rig(hand, cfg: RefineConfig, device) -> HandRig:
+    key = (id(hand), cfg.smooth_vertices, str(device))
+    if key not in _RIGS or _RIGS[key].hand is not hand:
+        _RIGS[key] = HandRig(hand, cfg.smooth_vertices, device)
+        while len(_RIGS) > _LATTICE_CACHE:
+            _RIGS.pop(next(iter(_RIGS)))
+    return _RIGS[key]
+
+
+def _check(seqs, hands) -> None:
+    if not isinstance(seqs, (list, tuple)):
+        raise InputError("refine_sequences", "seqs", "a list of Sequence", got=type(seqs).__name__)
+    for i, s in enumerate(seqs):
+        if not isinstance(s, Sequence):
+            raise InputError("refine_sequences", f"seqs[{i}]", "a Sequence",
+                             got=type(s).__name__)
+        if not s.hands:
+            raise InputError(s.metadata.get("source", f"seqs[{i}]"), "hands",
+                             "at least one hand", got="none")
+        missing = [side for side in s.hands if side not in hands]
+        if missing:
+            raise InputError("refine_sequences", "hands", f"a hand model for the "
+                             f"'{missing[0]}' hand", got=sorted(hands))
+
+
+def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = RefineConfig(),
+                     device="cpu", generator_seed: int | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> list[RefineResult]:
+    """Refine each sequence's hands against penetration, missing contact, hand-hand overlap,
+    jitter of the correction and drift from the generated pose (:mod:`hoflow.refine`).
+
+    Args:
+        seqs: sequences (any number of frames, one or two hands).
+        hands: side -> :class:`~hoflow.hands.base.HandModel` for every side present.
+        cfg: :class:`~hoflow.config.RefineConfig` (validated here).
+        device: where the optimisation runs.
+        generator_seed: recorded in the summary; the refinement itself draws no random
+            numbers (the same input gives the same output).
+        progress: ``progress(done, total)`` after each optimiser step of each batch.
+
+    Returns: one :class:`RefineResult` per sequence, in order.
+    """
+    cfg = cfg.validate("refine config")
+    _check(seqs, hands)
+    device = torch.device(device)
+    results: list[RefineResult | None] = [None] * len(seqs)
+    # batches: same hand models (one skinning kind), at most max_batch_frames rows
+    groups: dict[tuple, list[int]] = {}
+    for i, s in enumerate(seqs):
+        key = tuple(sorted((side, id(hands[side])) for side in s.hands))
+        groups.setdefault(key, []).append(i)
+    batches = []
+    for idx in groups.values():
+        cur, rows = [], 0
+        for i in idx:
+            n = seqs[i].num_frames * len(seqs[i].hands)
+            if cur and rows + n > cfg.max_batch_frames:
+                batches.append(cur)
+                cur, rows = [], 0
+            cur.append(i)
+            rows += n
+        batches.append(cur)
+    total = len(batches) * cfg.iterations
+    threads = torch.get_num_threads()
+    if device.type == "cpu" and cfg.cpu_threads:
+        torch.set_num_threads(cfg.cpu_threads)
+    try:
+        for bi, idx in enumerate(batches):
+            def tick(k, bi=bi):
+                if progress is not None:
+                    progress(bi * cfg.iterations + k, total)
+            for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], hands, cfg, device,
+                                               generator_seed, tick)):
+                results[i] = r
+    finally:
+        torch.set_num_threads(threads)
+    return results  # type: ignore[return-value]
+
+
+def _refine_batch(seqs, hands, cfg: RefineConfig, device, seed, tick) -> list[RefineResult]:
+    t0 = time.perf_counter()
+    lattices, object_ids, keys = [], [], {}
+    for s in seqs:
+        lat = object_lattice(s.object, cfg)
+        if id(lat) not in keys:
+            keys[id(lat)] = len(lattices)
+            lattices.append(lat)
+        object_ids.append(keys[id(lat)])
+    bank = SDFBank(lattices, device=device)
+    sides = {side for s in seqs for side in s.hands}
+    rigs = {side: _rig(hands[side], cfg, device) for side in sides}
+    if len({r.kind for r in rigs.values()}) > 1 or len({r.num_vertices for r in rigs.values()}) > 1:
+        raise InputError("refine_sequences", "hands", "hand models of one kind per sequence "
+                         "(both built-in or both MANO)", got=sorted(
+                             f"{s}: {type(hands[s]).__name__}" for s in sides))
+    b = Batch(seqs, rigs, hands, bank, object_ids, cfg, device)
+    x = Variables(b, cfg.object_corrections)
+    with torch.no_grad():
+        before = evaluate(b, x, cfg, stats=True)
+        before.pop("objective")
+    steps = _optimise(b, x, cfg, tick) if cfg.iterations else 0
+    with torch.no_grad():
+        after = evaluate(b, x, cfg, stats=True)
+        after.pop("objective")
+        new = _write_back(b, x, seqs, cfg, before, after, steps, seed)
+    seconds = time.perf_counter() - t0
+    frames = np.array([s.num_frames * len(s.hands) for s in seqs], float)
+    out = []
+    for i, s in enumerate(new):
+        share = seconds * frames[i] / frames.sum()
+        s.metadata["refine"]["summary"]["seconds"] = round(float(share), 4)
+        out.append(RefineResult(s, {k: float(v[i]) for k, v in before.items()},
+                                {k: float(v[i]) for k, v in after.items()}, float(share),
+                                steps))
+    return out
+
+
+def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
+    """Run the optimiser (:mod:`hoflow.refine.optim`); returns the energy evaluations with a
+    gradient spent. Every sequence is optimised on its own (elementwise Adam, per-sequence
+    L-BFGS), so a result does not depend on the rest of the batch.
+
+    'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``).
+    'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection.
+    'adam+lbfgs': Adam (robust where the push direction is corrected inside thin walls, fast
+    on deep penetration) for ``iterations - lbfgs_steps`` steps, a sequence freezing once it
+    is nearly right: no watched vertex deeper than ``adam_until`` and no held hand-frame's
+    contact more than ``adam_until`` short of ``contact_margin`` (on every frame: in one
+    evaluation of all frames, or two of alternating ones in a row); then
+    L-BFGS for ``lbfgs_steps`` evaluations (curvature-aware: it lands on the margin instead
+    of overshooting when a hinge switches off, and barely moves a hand nearly right)."""
+    params = x.tensors()
+    kseq = [b.knot_seq] * 3 + ([b.object_knot_seq] * 2 if x.obj_r is not None else [])
+    n_lbfgs = {"adam": 0, "lbfgs": cfg.iterations}.get(cfg.optimizer,
+                                                      min(cfg.lbfgs_steps, cfg.iterations))
+    n_adam = cfg.iterations - n_lbfgs
+    done = 0
+    if n_adam:
+        opt = MaskedAdam(params, kseq, cfg.lr * 1e3, (cfg.adam_beta1, cfg.adam_beta2),
+                         cfg.adam_eps)
+        active = torch.ones(b.num_seqs, dtype=torch.bool, device=b.device)
+        below = torch.zeros_like(active)
+        for k in range(n_adam):
+            opt.lr = cfg.lr * 1e3 * (1.0 - (1.0 - cfg.lr_final_fraction) * k / max(1, n_adam - 1))
+            if cfg.reselect_every and k and k % cfg.reselect_every == 0:
+                reselect(b, x)
+            # alternate even / odd frames in the penetration term, every frame at the end
+            full = not cfg.alternate_frames or k == 0 or k >= n_adam - cfg.final_full_steps
+            e = evaluate(b, x, cfg, parity=None if full else k % 2)
+            if cfg.optimizer == "adam+lbfgs":   # freeze: below on every frame seen lately
+                now = (e["max_penetration_mm"] < cfg.adam_until * 1e3) & (
+                    e["max_contact_gap_mm"] < (cfg.contact_margin + cfg.adam_until) * 1e3)
+                active &= ~(now & (below | full))
+                below = now
+                if not active.any():
+                    break       # frozen sequences do not change: the rest would change nothing
+            for p in params:
+                p.grad = None
+            e["objective"].sum().backward()
+            opt.step(active)
+            done += 1
+            tick(done)
+        reselect(b, x)
+    if n_lbfgs:
+        lb = BatchLBFGS(params, kseq, b.num_seqs)
+
+        def objective() -> torch.Tensor:
+            nonlocal done
+            for p in params:
+                p.grad = None
+            e = evaluate(b, x, cfg)["objective"]
+            e.sum().backward()
+            done += 1
+            tick(min(done, cfg.iterations))
+            return e.detach()
+        run_lbfgs(lb, objective, n_lbfgs, lambda: reselect(b, x), cfg.reselect_every)
+        reselect(b, x)      # (also: the reported energies see every vertex near the object)
+    return done
+
+
+def _write_back(b: Batch, x: Variables, seqs, cfg: RefineConfig, before, after, steps,
+                seed) -> list[Sequence]:
+    cgo, chp, ctr = x.rows(b)
+    go = (b.go0 + cgo * ORIENT_SCALE).cpu().numpy()
+    hp = (b.hp0 + chp * POSE_SCALE).cpu().numpy()
+    dt = (ctr * 1e-3).cpu().numpy()
+    oR, ot = x.object_pose(b)
+    oR, ot = oR.cpu().numpy(), ot.cpu().numpy()
+    track = b.row_track.cpu().numpy()
+    out = []
+    for i, s in enumerate(seqs):
+        new_hands = {}
+        for t_id, (j, side) in enumerate(b.tracks):
+            if j != i:
+                continue
+            rows = np.flatnonzero(track == t_id)
+            h = s.hands[side]
+            new_hands[side] = replace(h, global_orient=go[rows].astype(np.float32),
+                                      hand_pose=hp[rows].astype(np.float32),
+                                      transl=(h.transl + dt[rows]).astype(np.float32))
+        pose = s.object_pose.copy()
+        if x.obj_r is not None:
+            f0 = b.frame_offset[i]
+            sl = slice(f0, f0 + s.num_frames)
+            pose[:, :3, :3], pose[:, :3, 3] = oR[sl], ot[sl]
+        held = b.frame_held[b.frame_seq == i]
+        obj = int(b.frame_obj[b.frame_offset[i]])
+        summary = {
+            "iterations": int(steps), "generator_seed": seed,
+            "held_frames": int(held.sum()), "frames": int(s.num_frames),
+            "lattice_pitch_mm": round(b.bank.pitches[obj] * 1e3, 3),
+            "sign_approximate": bool(b.bank.approximate[obj]),
+            "energy_before": round(float(before["total"][i]), 5),
+            "energy_after": round(float(after["total"][i]), 5),
+            "max_penetration_mm_before": round(float(before["max_penetration_mm"][i]), 3),
+            "max_penetration_mm_after": round(float(after["max_penetration_mm"][i]), 3),
+        }
+        meta = dict(s.metadata)
+        meta["refine"] = {**cfg.to_dict(), "summary": summary}
+        out.append(replace(s, hands=new_hands, object_pose=pose.astype(np.float32),
+                           metadata=meta))
+    return out

@@ -1,0 +1,211 @@
+"""Which vertices each energy term watches: padded row-by-row :class:`Slots`, chosen at the
+current pose without skinning every vertex of every frame.
+
+* **cull** (:func:`near_segments`): the SDF at 9 points along each of the hand's 23 bone
+  segments, minus the segment's outer radius (its farthest vertex, + 5 mm) and half the
+  sample spacing, is a lower bound of the signed distance of every vertex of that segment
+  (an SDF changes at most 1:1 with position). Only vertices of segments whose bound is
+  below ``penetration_band`` are skinned;
+* **penetration**: of those, the vertices within ``penetration_band`` of the object;
+* **contact**: on contact rows (held frames where the hand's regions come within
+  ``contact_reach``), the ``max(2k, 24)`` region vertices closest to the object.
+
+Selection runs at the start and every ``reselect_every`` steps (no gradient).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from hoflow.refine.rig import CAPSULE_SEGMENTS, skin_slots
+
+__all__ = ["Slots", "make_slots", "vertex_bounds", "select", "SEGMENT_SAMPLES"]
+
+SEGMENT_SAMPLES = 9
+_SKIN_SLACK = 0.004    # m: how far skinning may move a vertex from its rest bone distance
+
+
+@dataclass
+class Slots:
+    """The vertices one term watches, laid out row by row (padded to the longest row):
+    ``rows`` (Rt,) batch rows, ``verts`` (Rt,N) vertex ids, ``mask`` (Rt,N) float (0 =
+    padding), ``weights`` (Rt,N,16), ``base`` (Rt,N,3) skinning input, ``v0`` (Rt,N,3) start
+    positions (world, m, 'lbs' only); ``other`` (Rt,) the other hand's row (hand-hand slots);
+    ``bone`` (penetration slots): each vertex's bone segment as keypoint ids (Rt,N) x 2 and
+    the fraction along it (Rt,N) of its bone point; ``x_ref`` (Rt,N,3) exact world positions
+    at the last refresh and ``z`` (Rt,64,N) their :func:`hoflow.refine.rig.outer_weights`
+    (the input of :func:`hoflow.refine.rig.skin_relative`); ``push``: the corrected push-out
+    directions of the penetration slots, (mask (Rt,N), directions (Rt,N,3)), worked out at
+    the first evaluation after a refresh and kept until the next."""
+
+    rows: Tensor
+    verts: Tensor
+    mask: Tensor
+    weights: Tensor | None = None
+    base: Tensor | None = None
+    v0: Tensor | None = None
+    other: Tensor | None = None
+    bone: tuple | None = None
+    x_ref: Tensor | None = None
+    z: Tensor | None = None
+    push: tuple | None = None
+
+    def __len__(self) -> int:
+        return int(self.rows.numel())
+
+    def take(self, lines: Tensor) -> "Slots":
+        """The slot lines ``lines`` (bool (Rt,) or indices)."""
+        pick = lambda t: None if t is None else t[lines]    # noqa: E731
+        return Slots(self.rows[lines], self.verts[lines], self.mask[lines], pick(self.weights),
+                     pick(self.base), pick(self.v0), pick(self.other),
+                     None if self.bone is None else tuple(t[lines] for t in self.bone),
+                     pick(self.x_ref), pick(self.z))
+
+
+def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
+               groups: Tensor | None = None) -> list[Slots]:
+    """(P,) row and vertex ids of pairs (any order) -> padded :class:`Slots`, rows split in
+    ``buckets`` groups of similar length (less padding), or by ``groups`` (a group id per
+    batch row: one Slots per id 0, 1, ...); ``x`` (P,3): the pairs' exact positions, laid
+    out as ``x_ref``."""
+    dev = r.device
+    if r.numel() == 0:
+        z = torch.zeros(0, dtype=torch.long, device=dev)
+        n = 1 if groups is None else int(groups.max()) + 1
+        return [Slots(z, z[:, None], torch.zeros(0, 1, device=dev),
+                      x_ref=torch.zeros(0, 1, 3, device=dev)) for _ in range(n)]
+    order = torch.argsort(r * (int(v.max()) + 1) + v)
+    r, v = r[order], v[order]
+    x = None if x is None else x[order]
+    rows, counts = torch.unique_consecutive(r, return_counts=True)
+    start = torch.cumsum(counts, 0) - counts
+    if groups is not None:
+        gid = groups[rows]
+        parts = [torch.nonzero(gid == k).flatten() for k in range(int(groups.max()) + 1)]
+    else:
+        parts = list(torch.tensor_split(torch.argsort(counts), min(buckets, len(rows))))
+    out = []
+    for part in parts:
+        if not len(part):
+            z = torch.zeros(0, dtype=torch.long, device=dev)
+            out.append(Slots(z, z[:, None], torch.zeros(0, 1, device=dev),
+                             x_ref=None if x is None else torch.zeros(0, 1, 3, device=dev)))
+            continue
+        part = part.sort().values
+        c = counts[part]
+        n = int(c.max())
+        line = torch.repeat_interleave(torch.arange(len(part), device=dev), c)
+        col = torch.arange(int(c.sum()), device=dev) - torch.repeat_interleave(
+            torch.cumsum(c, 0) - c, c)
+        src = torch.repeat_interleave(start[part], c) + col
+        verts = torch.zeros(len(part), n, dtype=torch.long, device=dev)
+        mask = torch.zeros(len(part), n, device=dev)
+        verts[line, col] = v[src]
+        mask[line, col] = 1.0
+        sl = Slots(rows[part], verts, mask)
+        if x is not None:
+            sl.x_ref = torch.zeros(len(part), n, 3, device=dev)
+            sl.x_ref[line, col] = x[src]
+        out.append(sl)
+    return out
+
+
+def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
+    """(R,V) lower bounds (metres) of every vertex's signed distance to the object, from
+    the SDF at 9 points along each bone segment (see the module docstring). ``kp`` (R,21,3):
+    joints + tips, world."""
+    seg = torch.as_tensor(CAPSULE_SEGMENTS, device=kp.device)
+    a, c = kp[:, seg[:, 0]], kp[:, seg[:, 1]]                                  # (R,C,3)
+    f = torch.linspace(0, 1, SEGMENT_SAMPLES, device=kp.device)
+    pts = a[:, :, None] + f[:, None] * (c - a)[:, :, None]                     # (R,C,F,3)
+    R, C = a.shape[:2]
+    fr = b.row_objframe
+    p = b.to_object(pts.reshape(R, -1, 3), fr, oR, ot)
+    obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
+    d = b.bank.value_grad(p.reshape(-1, 3), obj)[0].view(R, C * SEGMENT_SAMPLES)
+    half = 0.5 * (c - a).norm(dim=-1) / (SEGMENT_SAMPLES - 1)                  # (R,C)
+    rig = lambda name: torch.stack([getattr(b.rigs[s], name) for _, s in b.tracks]
+                                   )[b.row_track]                              # noqa: E731
+    sid, frac, rad = rig("vertex_segment"), rig("vertex_fraction"), rig("vertex_radius")
+    k = (frac * (SEGMENT_SAMPLES - 1)).round().long()                          # (R,V)
+    ds = d.gather(1, sid * SEGMENT_SAMPLES + k)
+    return ds - torch.sqrt(rad ** 2 + half.gather(1, sid) ** 2) - _SKIN_SLACK
+
+
+def _bones(b, sl: Slots) -> Slots:
+    seg = torch.as_tensor(CAPSULE_SEGMENTS, device=sl.rows.device)
+    vs = torch.stack([b.rigs[s].vertex_segment for _, s in b.tracks])
+    vf = torch.stack([b.rigs[s].vertex_fraction for _, s in b.tracks])
+    tr = b.row_track[sl.rows][:, None]
+    sid = vs[tr, sl.verts]
+    sl.bone = (seg[sid, 0], seg[sid, 1], vf[tr, sl.verts])
+    return sl
+
+
+def _sdf(b, sl: Slots, X: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
+    fr = b.row_objframe[sl.rows]
+    p = b.to_object(X, fr, oR, ot)
+    obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
+    return b.bank.value_grad(p.reshape(-1, 3), obj)[0].view(p.shape[:2])
+
+
+def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
+           ) -> tuple[list[Slots], Slots, Tensor]:
+    """Penetration slots (two: rows of even and of odd frames) and contact slots, both with
+    exact ``x_ref``, and the minimum region distance (Rc,) of each contact row, at the pose of
+    ``params`` / ``kp`` (R,21,3) and object poses ``oR`` (F,3,3), ``ot`` (F,3); no gradient.
+
+    On a contact row the penetration band is widened by the row's region distance: the
+    contact term pulls that hand in by as much, and what it would push into the object must
+    be watched from the start."""
+    cfg, dev = b.cfg, b.device
+    z = torch.zeros(0, dtype=torch.long, device=dev)
+    cat = lambda xs, e: torch.cat(xs) if xs else e                           # noqa: E731
+    with torch.no_grad():
+        lb = vertex_bounds(b, kp, oR, ot)                                       # (R,V)
+        # contact: the region vertices of the contact rows with the smallest bounds, skinned;
+        # then the closest few
+        m = max(2 * cfg.contact_vertices, 24)
+        rows_c, verts_c, x_c, dmin = [], [], [], []
+        for t_id, (_, side) in enumerate(b.tracks):
+            rows = b.contact_rows[b.row_track[b.contact_rows] == t_id]
+            if not len(rows):
+                continue
+            reg = b.rigs[side].regions
+            cand = reg[lb[rows][:, reg].topk(min(3 * m, len(reg)), dim=1, largest=False).indices]
+            sl = b.fill(Slots(rows, cand, torch.ones(cand.shape, device=dev)))
+            x = skin_slots(b.kind, params, sl.rows, sl.weights, sl.base)
+            d = _sdf(b, sl, x, oR, ot)
+            idx = d.topk(min(m, cand.shape[1]), dim=1, largest=False).indices
+            rows_c.append(rows.repeat_interleave(idx.shape[1]))
+            verts_c.append(cand.gather(1, idx).flatten())
+            x_c.append(x.gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3))
+            dmin.append(d.min(1).values)
+        contact = b.fill(make_slots(cat(rows_c, z), cat(verts_c, z), 1,
+                                    cat(x_c, torch.zeros(0, 3, device=dev)))[0])
+        dmin = cat(dmin, torch.zeros(0, device=dev))
+        # penetration: vertices within the (row's) band
+        band = torch.full((b.num_rows,), cfg.penetration_band, device=dev)
+        rc = torch.cat([b.contact_rows[b.row_track[b.contact_rows] == t]
+                        for t in range(len(b.tracks))]) if len(b.contact_rows) else z
+        band[rc] += dmin.clamp(0.0, cfg.contact_reach)
+        r, v = torch.nonzero(lb < band[:, None], as_tuple=True)
+        keep_r, keep_v, keep_x = [], [], []
+        for sl in make_slots(r, v, buckets=4):
+            if not len(sl):
+                continue
+            b.fill(sl)
+            x = skin_slots(b.kind, params, sl.rows, sl.weights, sl.base)
+            d = _sdf(b, sl, x, oR, ot)
+            line, col = torch.nonzero((d < band[sl.rows][:, None]) & (sl.mask > 0),
+                                      as_tuple=True)
+            keep_r.append(sl.rows[line])
+            keep_v.append(sl.verts[line, col])
+            keep_x.append(x[line, col])
+        pen = [_bones(b, b.fill(s_)) for s_ in make_slots(
+            cat(keep_r, z), cat(keep_v, z), x=cat(keep_x, torch.zeros(0, 3, device=dev)),
+            groups=b.row_frame % 2)]
+        return pen, contact, dmin

@@ -1,0 +1,168 @@
+"""The refinement against the geometry (issue 17): every check is a closed-form distance to a
+sphere of known radius, or an exact inside test against the other hand's closed mesh, never
+the refinement's own SDF lattice."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from conftest import FPS, FRAMES, RADIUS, grasp_scene, hand_vertices, make_scene, sphere, \
+    sphere_distance
+
+from hoflow.config import RefineConfig
+from hoflow.data.sequence import HandParams, Sequence
+from hoflow.errors import InputError
+from hoflow.geometry.distance import MeshSDF
+from hoflow.hands import load_hand
+from hoflow.refine import RefineResult, refine_sequences
+
+
+def refine(seq, hand, **cfg) -> RefineResult:
+    return refine_sequences([seq], {"right": hand}, RefineConfig(**cfg))[0]
+
+
+def test_pushed_into_a_sphere_comes_out_to_its_surface(hand):
+    seq = make_scene(hand, gap=-0.008, moving=False)
+    assert sphere_distance(seq, hand).min() == pytest.approx(-0.008, abs=1e-5)
+    d = sphere_distance(refine(seq, hand).sequence, hand)
+    assert d.min() > -0.001                       # max penetration below 1 mm, every frame
+    assert d.min(axis=1).max() < 0.003            # and it stays at the surface, not thrown off
+
+
+def test_pushed_into_a_held_sphere_comes_out_too(hand):
+    # the object moves (held): contact pulls the hand in, penetration pushes it out
+    d = sphere_distance(refine(make_scene(hand, gap=-0.008, moving=True), hand).sequence,
+                        hand)
+    assert d.min() > -0.001
+    assert d.min(axis=1).max() < 0.003
+
+
+@pytest.fixture(scope="module")
+def resting_grasp(hand):
+    """A synthesised grasp of the sphere, the sphere then shrunk by the grasp's deepest
+    squeeze + 0.3 mm: the hand rests on it with ~20 pad / palm vertices within 3 mm."""
+    from hoflow.synth.grasp import GraspSampler
+    from hoflow.synth.grasp_hand import GraspHand
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=RADIUS)
+    g, _ = GraspSampler(GraspHand(hand), s.vertices, s.faces).sample(np.random.default_rng(0))
+    assert g is not None
+    radius = RADIUS + float((np.linalg.norm(g.vertices, axis=1) - RADIUS).min()) - 3e-4
+    return grasp_scene(g, radius, moving=True), radius
+
+
+def test_resting_in_contact_stays_put(hand, resting_grasp):
+    seq, radius = resting_grasp
+    d0 = sphere_distance(seq, hand, radius)
+    assert d0.min() == pytest.approx(3e-4, abs=2e-5)       # touching, not penetrating
+    out = refine(seq, hand).sequence
+    move = np.linalg.norm(hand_vertices(out, hand) - hand_vertices(seq, hand), axis=-1)
+    assert move.max() < 0.001
+
+
+def test_hovering_near_a_moving_object_is_pulled_into_contact(hand):
+    seq = make_scene(hand, gap=0.01, moving=True)
+    r = refine(seq, hand)
+    assert r.sequence.metadata["refine"]["summary"]["held_frames"] == FRAMES
+    d = sphere_distance(r.sequence, hand)
+    assert d.min(axis=1).max() < 0.002            # in contact on every (moving) frame
+    assert d.min() > -0.0015                      # without sinking in
+
+
+def test_hovering_near_a_still_object_is_left_alone(hand):
+    seq = make_scene(hand, gap=0.01, moving=False)
+    r = refine(seq, hand)
+    assert r.sequence.metadata["refine"]["summary"]["held_frames"] == 0
+    move = np.linalg.norm(hand_vertices(r.sequence, hand) - hand_vertices(seq, hand), axis=-1)
+    assert move.max() < 1e-4
+
+
+def test_still_unheld_object_is_not_dragged(hand):
+    # object corrections on, the hand penetrating a still object: nothing holds it
+    seq = make_scene(hand, gap=-0.006, moving=False)
+    r = refine(seq, hand, object_corrections=True)
+    np.testing.assert_allclose(r.sequence.object_pose, seq.object_pose, atol=1e-7)
+    assert sphere_distance(r.sequence, hand).min() > -0.001     # the hand moved instead
+
+
+def test_held_object_may_be_corrected(hand):
+    # object corrections on a held object: the pose changes, stays rigid, moves little
+    seq = make_scene(hand, gap=-0.006, moving=True)
+    r = refine(seq, hand, object_corrections=True)
+    P0, P1 = seq.object_pose.astype(np.float64), r.sequence.object_pose.astype(np.float64)
+    R = P1[:, :3, :3]
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape),
+                               atol=1e-5)
+    assert np.abs(P1[:, :3, 3] - P0[:, :3, 3]).max() < 0.01
+    assert sphere_distance(r.sequence, hand).min() > -0.001
+
+
+def test_two_hands_pressed_together_are_separated():
+    right, left = load_hand("builtin", "right"), load_hand("builtin", "left")
+    T = 4
+    obj = np.tile(np.eye(4), (T, 1, 1))
+    obj[:, :3, 3] = [0.0, -0.3, 0.0]                          # the object far away
+    z = np.zeros((T, 3))
+    hands = {"right": HandParams(z, np.zeros((T, 45)), z, hand_model="builtin"),
+             # palm up (turned about x), 2.5 cm under the right palm: the palms overlap
+             "left": HandParams(np.tile([np.pi, 0, 0], (T, 1)), np.zeros((T, 45)),
+                                np.tile([0.0, -0.025, 0.0], (T, 1)), hand_model="builtin")}
+    seq = Sequence(FPS, "two hands", sphere(), obj.astype(np.float32), hands)
+
+    def inside(s) -> int:   # left vertices inside the closed right-hand skin (exact)
+        with torch.no_grad():
+            vr = s.hand_vertices(right, "right")[0].double().numpy()
+            vl = s.hand_vertices(left, "left")[0].double().numpy()
+        return int((MeshSDF(vr, right.faces.numpy()).signed_distance(vl).distance < 0).sum())
+
+    before = inside(seq)
+    assert before > 100
+    r = refine_sequences([seq], {"right": right, "left": left}, RefineConfig())[0]
+    assert r.energies_after["hand_hand"] < 0.01 * r.energies_before["hand_hand"]
+    assert inside(r.sequence) < 0.2 * before      # the capsule proxy is an inner one
+
+
+def test_result_api_metadata_and_zero_iterations(hand, tmp_path):
+    seq = make_scene(hand, gap=-0.004, moving=True)
+    cfg = RefineConfig()
+    (r,) = refine_sequences([seq], {"right": hand}, cfg, generator_seed=3)
+    assert isinstance(r, RefineResult) and r.iterations > 0 and r.seconds > 0
+    assert r.energies_after["total"] < r.energies_before["total"]
+    assert r.energies_before["max_penetration_mm"] == pytest.approx(4.0, abs=0.1)
+    meta = r.sequence.metadata["refine"]
+    assert RefineConfig.from_metadata(meta) == cfg
+    assert meta["summary"]["generator_seed"] == 3 and meta["summary"]["iterations"] == \
+        r.iterations
+    json.dumps(meta, allow_nan=False)
+    assert r.sequence.metadata["source"] == "test scene"            # the rest is kept
+    assert "refine" not in seq.metadata                              # input untouched
+    back = Sequence.load(r.sequence.save(tmp_path / "refined.npz"))
+    np.testing.assert_allclose(back.hands["right"].transl, r.sequence.hands["right"].transl)
+    (z,) = refine_sequences([seq], {"right": hand}, RefineConfig(iterations=0))
+    assert z.iterations == 0
+    for k in ("global_orient", "hand_pose", "transl"):
+        np.testing.assert_array_equal(getattr(z.sequence.hands["right"], k),
+                                      getattr(seq.hands["right"], k))
+
+
+def test_batch_equals_one_by_one(hand):
+    a = make_scene(hand, gap=-0.005, moving=True)
+    b = make_scene(hand, gap=0.01, moving=True)
+    together = refine_sequences([a, b], {"right": hand})
+    for s, t in zip((a, b), together):
+        alone = refine_sequences([s], {"right": hand})[0]
+        d_t, d_a = sphere_distance(t.sequence, hand), sphere_distance(alone.sequence, hand)
+        assert d_t.min() > -0.001 and d_a.min() > -0.001
+        assert abs(d_t.min(axis=1).max() - d_a.min(axis=1).max()) < 0.002
+
+
+def test_bad_inputs_are_one_line_errors(hand):
+    seq = make_scene(hand, gap=0.01, moving=False)
+    with pytest.raises(InputError, match="'right' hand"):
+        refine_sequences([seq], {"left": load_hand("builtin", "left")})
+    with pytest.raises(InputError, match="Sequence"):
+        refine_sequences(["not a sequence"], {"right": hand})
