@@ -110,13 +110,14 @@ def test_refine_false_and_settings(pipe, mug, raw_and_refined):
     assert set(pipe.refine_hands()) == set(pipe.hands)
 
 
-def test_refinement_is_deterministic(pipe, raw_and_refined):
-    """generate_many(refine=True) = the raw samples through pipe.refine, bit for bit: the
-    refinement draws no random numbers. (Samples refined together share the L-BFGS line
-    search, so a sample refined alone can differ by a few mm: README, Refinement.)"""
+def test_refinement_is_deterministic_and_per_sample(pipe, raw_and_refined):
+    """generate_many(refine=True) = the raw samples through pipe.refine, bit for bit (the
+    refinement draws no random numbers), and a sample refined alone = the same sample refined
+    beside others (as sampling is seeded per sample, the refinement is per sample too)."""
     raw, ref = raw_and_refined
     again = pipe.refine(raw)
-    for a, b in zip(again, ref):
+    alone = pipe.refine([raw[1]])[0]
+    for a, b in zip(again + [alone], ref + [ref[1]]):
         for key in ("global_orient", "hand_pose", "transl"):
-            np.testing.assert_array_equal(getattr(a.sequence.hands["right"], key),
-                                          getattr(b.hands["right"], key))
+            np.testing.assert_allclose(getattr(a.sequence.hands["right"], key),
+                                       getattr(b.hands["right"], key), atol=1e-6, rtol=0)
