@@ -192,6 +192,13 @@ def _main(argv: list[str], debug: bool) -> int:
         print(f"hoflow {command}: {'terminated (SIGTERM)' if term else 'interrupted'}",
               file=sys.stderr)
         return 143 if term else 130
+    except BrokenPipeError:
+        # the reader went away (`hoflow evaluate ... | head`): not an error of ours. Point
+        # stdout at /dev/null so the interpreter's final flush does not fail again, and exit
+        # as a process stopped by SIGPIPE would (128 + 13)
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except SystemExit:
         raise
     except Exception as e:  # noqa: BLE001 - the CLI's promise: no raw traceback

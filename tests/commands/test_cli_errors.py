@@ -149,3 +149,19 @@ def test_warnings_are_one_line(motion, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["hoflow: warning (MeshWarning): mesh is open; IV is approximate",
                    "hoflow render: error: m.npz: object: expected a closed mesh"]
+
+
+def test_closed_pipe_is_not_a_crash():
+    # `hoflow evaluate ... | head`: the reader closes early and a print raises BrokenPipeError;
+    # that is no "unexpected error" (and no saved traceback), just exit 141 as after SIGPIPE
+    import subprocess
+    import sys
+
+    code = ("import sys, hoflow.cli as c, hoflow.commands.view as v\n"
+            "def run(args):\n"
+            "    raise BrokenPipeError(32, 'Broken pipe')\n"
+            "v.run = run\n"
+            "sys.exit(c.main(['view', 'x.npz', '--out', 'x.html']))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 141, r.stderr
+    assert "unexpected error" not in r.stderr and "Traceback" not in r.stderr, r.stderr
