@@ -30,15 +30,6 @@ def no_model(monkeypatch):
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    from hoflow.pipeline import Pipeline
-
-    pipe = FakePipe()
-    monkeypatch.setattr(Pipeline, "from_pretrained", classmethod(lambda cls, *a, **k: pipe))
-    return pipe
-
-
-@pytest.fixture
 def box(tmp_path) -> Path:
     return write_box(tmp_path / "box.obj")
 

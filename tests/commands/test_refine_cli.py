@@ -22,15 +22,6 @@ from hoflow.data.sequence import Sequence
 
 
 @pytest.fixture
-def fake(monkeypatch):
-    from hoflow.pipeline import Pipeline
-
-    pipe = FakePipe()
-    monkeypatch.setattr(Pipeline, "from_pretrained", classmethod(lambda cls, *a, **k: pipe))
-    return pipe
-
-
-@pytest.fixture
 def transl_metrics(monkeypatch):
     """IV = 1000 x the mean hand x translation (mm), so raw and refined rows differ by 1."""
     from hoflow.metrics import evaluate as ev
