@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from conftest import FPS, FRAMES, RADIUS, grasp_scene, hand_vertices, make_scene, sphere, \
+from _refine_scenes import FPS, FRAMES, RADIUS, grasp_scene, hand_vertices, make_scene, sphere, \
     sphere_distance
 
 from hoflow.config import RefineConfig
