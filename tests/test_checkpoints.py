@@ -10,9 +10,10 @@ import pickle
 import pytest
 import torch
 
+
 from hoflow.checkpoints import (CHECKPOINT_FORMAT, GeneratorCheckpoint, RunCheckpoint,
                                 VAECheckpoint, load_checkpoint, save_checkpoint)
-from hoflow.config import get_flow_config, get_vae_config
+from hoflow.config import FlowConfig, get_flow_config, get_vae_config
 from hoflow.errors import InputError
 from hoflow.models.flow.mar import FlowModel
 from hoflow.models.vae import build_vae
@@ -148,7 +149,16 @@ def test_bundled_checkpoint_equals_a_raw_load():
     path = bundled_checkpoint("small")
     raw = torch.load(path, map_location="cpu", weights_only=True)
     gen = GeneratorCheckpoint.from_file(path)
-    assert gen.kind == "pipeline" and gen.config_dict() == raw["config"]
+    conf = gen.config_dict()
+    assert gen.kind == "pipeline" and set(conf) == set(raw["config"])
+    assert {k: v for k, v in conf.items() if k != "flow"} == \
+        {k: v for k, v in raw["config"].items() if k != "flow"}
+    # flow config: the stored keys unchanged; keys added since load at their legacy defaults
+    flow = conf["flow"]
+    assert {k: flow[k] for k in raw["config"]["flow"]} == raw["config"]["flow"]
+    legacy = FlowConfig().to_dict()
+    assert {k: flow[k] for k in set(flow) - set(raw["config"]["flow"])} == \
+        {k: legacy[k] for k in set(flow) - set(raw["config"]["flow"])}
     assert gen.flow_config.name == "small" and gen.vae is not None
     _same_state(gen.flow_weights, raw["model"])
     _same_state(gen.vae.weights, raw["extra"]["vae_state"])

@@ -134,7 +134,9 @@ def test_train_stage_defaults_are_checked():
 
 
 # parameter counts of the presets (builtin hand): a change of a preset's size is deliberate
-FLOW_PARAMS = {"tiny": 418_176, "small": 8_932_096, "paper": 295_284_864}
+# (+ 4 x hidden: the two condition LayerNorms of cond_norm="layernorm")
+FLOW_PARAMS = {"tiny": 418_176 + 4 * 64, "small": 8_932_096 + 4 * 256,
+               "paper": 295_284_864 + 4 * 1024}
 VAE_PARAMS = {"tiny": 115_580, "small": 2_051_756, "paper": 36_948_588}
 
 

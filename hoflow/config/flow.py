@@ -22,6 +22,7 @@ from hoflow.errors import InputError
 
 TEXT_DIMS = {"minilm": 384, "clip": 512, "hash": 64}
 VARIANTS = ("mar", "parallel", "pose")
+COND_NORMS = ("none", "layernorm")
 # The ODE solvers of :mod:`hoflow.sampling.ode` by name: the config checks a name without
 # importing the sampler (sampling sits above config); tests/test_config.py asserts they agree.
 SOLVER_NAMES = ("euler", "midpoint", "heun", "dopri5")
@@ -40,6 +41,17 @@ class FlowConfig:
     text_dim: int = 384
     bps_dim: int = 4096
     cond_drop: float = 0.2            # text dropped for classifier-free guidance
+    # 'layernorm': c = LN(W_text e_text) + LN(W_bps e_bps), so neither branch drowns the other
+    # (a raw 4096-d BPS code projects to ~15x the text branch's norm, and the model learned to
+    # ignore the text). 'none' is the paper's Eq. cond_embed and what checkpoints written
+    # before this field existed use; the presets choose 'layernorm'.
+    cond_norm: str = "none"
+    # which hands a sample has: a head on c predicts [right, left] presence logits (BCE on the
+    # store's {side}_present flags, weight presence_weight next to the flow loss); used only
+    # when the training data mixes hand sets (train_flow turns it off otherwise, so right-only
+    # runs and checkpoints written before this field existed are unchanged); presets: on
+    presence_head: bool = False
+    presence_weight: float = 0.1
     # MAR transformer
     hidden: int = 256
     depth: int = 1
@@ -99,6 +111,12 @@ class FlowConfig:
                              got=repr(self.solver))
         if self.cfg < 0:
             raise InputError(source, "cfg", "a guidance weight >= 0", got=self.cfg)
+        if not (self.presence_weight >= 0 and self.presence_weight < float("inf")):
+            raise InputError(source, "presence_weight", "a finite weight >= 0",
+                             got=self.presence_weight)
+        if self.cond_norm not in COND_NORMS:
+            raise InputError(source, "cond_norm", " or ".join(map(repr, COND_NORMS)),
+                             got=repr(self.cond_norm))
         return self
 
 
@@ -106,19 +124,20 @@ def _flow_tiny() -> FlowConfig:
     # For tests: a training step in milliseconds on a CPU, with the offline hash text encoder.
     return FlowConfig(name="tiny", text_encoder="hash", text_dim=64, bps_dim=4096, hidden=64,
                       depth=1, heads=4, mlp=128, dropout=0.0, head_depth=2, head_width=64,
-                      time_embed=32, num_tokens=8, iterations=4, ode_steps=4)
+                      time_embed=32, num_tokens=8, iterations=4, ode_steps=4,
+                      cond_norm="layernorm", presence_head=True)
 
 
 def _flow_small() -> FlowConfig:
     # The bundled model: trains on a CPU in about an hour (the class defaults).
-    return FlowConfig(name="small")
+    return FlowConfig(name="small", cond_norm="layernorm", presence_head=True)
 
 
 def _flow_paper() -> FlowConfig:
     # The paper's sizes (CLIP text encoder, hidden 1024, head 16 x 1792).
     return FlowConfig(name="paper", text_encoder="clip", text_dim=512, hidden=1024, depth=1,
                       heads=16, mlp=4096, dropout=0.2, head_depth=16, head_width=1792,
-                      time_embed=256)
+                      time_embed=256, cond_norm="layernorm", presence_head=True)
 
 
 FLOW_PRESETS: dict[str, Callable[[], FlowConfig]] = {

@@ -136,6 +136,33 @@ def test_condition_embedding_drops_text_only():
     torch.testing.assert_close(c[1], ce.text_proj(ce.null_text) + ce.bps_proj(eb[1]))
 
 
+def test_condition_embedding_layernorm_balances_branches():
+    # c = LN(W_t e_t) + LN(W_b e_b): each branch has zero mean and unit variance over channels
+    # however large its input, so a 4096-d BPS code cannot drown the text (issue 16).
+    torch.manual_seed(0)
+    ce = ConditionEmbedding(4, 4096, 16, norm="layernorm")
+    et = torch.nn.functional.normalize(torch.randn(3, 4), dim=-1)
+    eb = 0.07 * torch.rand(3, 4096) * 40          # large raw BPS magnitudes
+    c = ce(et, eb)
+
+    def ln(x):   # LayerNorm by its formula (default affine: weight 1, bias 0)
+        return (x - x.mean(-1, keepdim=True)) / torch.sqrt(x.var(-1, unbiased=False,
+                                                                 keepdim=True) + 1e-5)
+    torch.testing.assert_close(c, ln(ce.text_proj(et)) + ln(ce.bps_proj(eb)))
+    t = ce.text_norm(ce.text_proj(et))
+    b = ce.bps_norm(ce.bps_proj(eb))
+    torch.testing.assert_close(t.norm(dim=-1), b.norm(dim=-1), rtol=1e-3, atol=1e-3)
+
+
+def test_condition_norm_default_keeps_old_checkpoints():
+    # configs written before cond_norm existed have no such key: they load as the paper's sum
+    from hoflow.config import FlowConfig, get_flow_config
+    d = get_flow_config("small").to_dict()
+    d.pop("cond_norm")
+    assert FlowConfig.from_dict(d).cond_norm == "none"
+    assert get_flow_config("small").cond_norm == "layernorm"
+
+
 def test_hash_encoder_deterministic_and_cached():
     enc = HashTextEncoder()
     a = enc.encode(["pick up the mug", "pour from the bottle"])

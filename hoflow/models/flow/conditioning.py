@@ -142,16 +142,26 @@ class ConditionEmbedding(nn.Module):
 
     Classifier-free guidance drops the *text* (not the object): a dropped row uses the learned
     ``null_text`` embedding instead of ``e_text``.
+
+    ``norm='layernorm'`` layer-normalises each projected branch before the sum. Why: e_text is a
+    unit vector, e_bps 4096 distances of ~0.07 m (norm ~4.5), so with default initialisation
+    and after training the BPS branch was ~15x the text branch (measured on the first bundled
+    model: norms 24-34 vs 1.5-2.1) and prompts moved c by ~3 % — the model learned to ignore
+    the text. Normalised, both branches have unit RMS per channel.
     """
 
-    def __init__(self, text_dim: int, bps_dim: int, hidden: int):
+    def __init__(self, text_dim: int, bps_dim: int, hidden: int, norm: str = "none"):
         super().__init__()
         self.text_proj = nn.Linear(text_dim, hidden)
         self.bps_proj = nn.Linear(bps_dim, hidden)
         self.null_text = nn.Parameter(torch.zeros(text_dim))
+        if norm not in ("none", "layernorm"):
+            raise InputError("cond_norm", None, "'none' or 'layernorm'", got=repr(norm))
+        self.text_norm = nn.LayerNorm(hidden) if norm == "layernorm" else nn.Identity()
+        self.bps_norm = nn.LayerNorm(hidden) if norm == "layernorm" else nn.Identity()
 
     def forward(self, e_text: Tensor, e_bps: Tensor, drop_text: Tensor | None = None) -> Tensor:
         """e_text (B, text_dim), e_bps (B, bps_dim) metres, drop_text (B,) bool -> (B, hidden)."""
         if drop_text is not None:
             e_text = torch.where(drop_text[:, None], self.null_text.to(e_text.dtype), e_text)
-        return self.text_proj(e_text) + self.bps_proj(e_bps)
+        return self.text_norm(self.text_proj(e_text)) + self.bps_norm(self.bps_proj(e_bps))

@@ -5,6 +5,13 @@ Architecture (paper Â§Auto-regressive Flow Matching and appendix): tokens z_t âˆ
 projected to the hidden size, sinusoidal positions are added, transformer blocks are modulated
 by the condition c through AdaLN (zero-initialised modulation, DiT's adaLN-Zero), a learnable
 [MASK] embedding stands in for masked positions. Output: context features H (B, L, hidden).
+
+With ``FlowConfig.presence_head`` the model also says which hands a sample has:
+:meth:`FlowModel.hand_presence` maps the condition c of the *real* text (never dropped) to
+(B, 2) logits for [right, left], trained with BCE on the store's presence flags next to the
+flow loss (weight ``presence_weight``). The sampler is unchanged: an absent hand's token slot
+is trained to the neutral code (0 after standardisation, :class:`hoflow.training.flow.
+FlowItems`) and simply not decoded.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hoflow.config import FlowConfig
@@ -80,6 +88,26 @@ class MARTransformer(nn.Module):
         return modulate(self.norm(x), shift, scale)
 
 
+class PresenceHead(nn.Module):
+    """Condition c (B, hidden) -> (B, 2) hand-presence logits [right, left] (a 2-layer MLP)."""
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, hidden), nn.SiLU(),
+                                 nn.Linear(hidden, 2))
+
+    def forward(self, c: Tensor) -> Tensor:
+        return self.net(c)
+
+    @torch.no_grad()
+    def set_prior(self, rates) -> None:
+        """Start from the data's presence rates (2,) in [0, 1]: the output bias becomes
+        logit(rate) (clipped to [0.02, 0.98]), so an untrained head predicts each side's
+        base rate instead of a coin flip."""
+        p = torch.as_tensor(rates, dtype=torch.float32).clamp(0.02, 0.98)
+        self.net[-1].bias.copy_(torch.log(p / (1 - p)))
+
+
 class FlowModel(nn.Module):
     """Condition embedding + MAR transformer + per-token flow head.
 
@@ -90,22 +118,35 @@ class FlowModel(nn.Module):
     def __init__(self, cfg: FlowConfig):
         super().__init__()
         self.cfg = cfg
-        self.cond = ConditionEmbedding(cfg.text_dim, cfg.bps_dim, cfg.hidden)
+        self.cond = ConditionEmbedding(cfg.text_dim, cfg.bps_dim, cfg.hidden, cfg.cond_norm)
         self.mar = MARTransformer(cfg)
         self.head = FlowHead(cfg.token_dim, cfg.hidden, cfg.head_width, cfg.head_depth,
                              cfg.time_embed)
+        # built last: a model without it draws the same initial weights as before it existed
+        self.presence = PresenceHead(cfg.hidden) if cfg.presence_head else None
 
     def context(self, tokens: Tensor, masked: Tensor, e_text: Tensor, e_bps: Tensor,
                 drop_text: Tensor | None = None) -> Tensor:
         """Context features H (B, L, hidden) of partially masked tokens under condition c."""
         return self.mar(tokens, masked, self.cond(e_text, e_bps, drop_text))
 
+    def hand_presence(self, e_text: Tensor, e_bps: Tensor) -> Tensor:
+        """(B, 2) logits that the [right, left] hand is in the motion for this text and object
+        (e_text (B, text_dim), e_bps (B, bps_dim) metres; the real text, never the null one).
+        Only for a model built with ``presence_head``."""
+        if self.presence is None:
+            raise ValueError("this flow model has no presence head (FlowConfig.presence_head "
+                             "is off: its hands are fixed, GeneratorCheckpoint.hands)")
+        return self.presence(self.cond(e_text, e_bps))
+
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         """Training loss. batch: tokens (B,L,D), e_text (B,text_dim), e_bps (B,bps_dim).
 
         Masked set M from the cosine schedule (all positions for the 'parallel' variant),
         BERT-style corruption, text dropped with probability ``cond_drop``, flow-matching loss
-        on the masked positions only.
+        on the masked positions only. With a presence head and ``batch["presence"]`` (B, 2)
+        {0, 1} flags [right, left]: plus ``presence_weight`` x BCE of :meth:`hand_presence`
+        (logged as ``presence_bce``).
         """
         cfg = self.cfg
         tokens = batch["tokens"]
@@ -117,7 +158,13 @@ class FlowModel(nn.Module):
         drop = (torch.rand(B) < cfg.cond_drop).to(dev)
         H = self.context(cor.tokens, cor.use_mask, batch["e_text"], batch["e_bps"], drop)
         loss = self.head.loss(tokens[masked], H[masked])
-        return loss, {"mask_ratio": masked.float().mean().detach()}
+        logs = {"mask_ratio": masked.float().mean().detach()}
+        if self.presence is not None and batch.get("presence") is not None:
+            logits = self.hand_presence(batch["e_text"], batch["e_bps"])
+            bce = F.binary_cross_entropy_with_logits(logits, batch["presence"].to(logits.dtype))
+            loss = loss + cfg.presence_weight * bce
+            logs["presence_bce"] = bce.detach()
+        return loss, logs
 
     def num_params(self) -> int:
         """Number of parameters (condition + MAR + head)."""
