@@ -115,7 +115,8 @@ def test_cli_defaults_are_the_dataclass_defaults(stage):
     assert TrainConfig.for_stage(stage).to_dict() == {
         "max_steps": 10000, "batch_size": 32, "lr": lr, "min_lr": min_lr, "warmup_steps": 500,
         "weight_decay": 0.0, "grad_clip": 1.0, "ema_decay": 0.9999, "ema_warmup": True,
-        "bf16": False, "log_every": 10, "ckpt_every": 500, "seed": 0, "device": "auto",
+        "bf16": False, "log_every": 10, "ckpt_every": 500, "keep_every": 0, "seed": 0,
+        "device": "auto",
         "find_unused_parameters": False}
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
     text = " ".join(sub.choices[stage].format_help().split())

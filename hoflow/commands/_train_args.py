@@ -25,6 +25,8 @@ _HELP = {
     "device": "auto | cpu | cuda (torchrun sets ranks)",
     "seed": "initial weights, batch order, augmentation",
     "ckpt_every": "steps between checkpoints",
+    "keep_every": "also keep step_NNNNNNN.pt every N steps, for curves over training; 0: "
+                  "last.pt only",
     "log_every": "steps between log rows",
 }
 

@@ -33,6 +33,7 @@ class TrainConfig:
     bf16: bool = False              # autocast matmuls to bfloat16 (AMX on CPU, tensor cores)
     log_every: int = 10
     ckpt_every: int = 500
+    keep_every: int = 0             # also keep step_NNNNNNN.pt every N steps (0: last.pt only)
     seed: int = 0
     device: str = "auto"
     find_unused_parameters: bool = False
@@ -91,6 +92,7 @@ class TrainConfig:
         number("ema_decay", 0, 1)
         integer("log_every", 1)
         integer("ckpt_every", 1)
+        integer("keep_every", 0)
         integer("seed", 0, 2**32 - 1)
         need("bf16", isinstance(self.bf16, bool), "true or false")
         from hoflow.utils.device import resolve_device  # torch, only when validating
@@ -111,4 +113,5 @@ STAGE_DEFAULTS: dict[str, dict] = {
 OPTION_NAMES = {"max_steps": "--max-steps", "batch_size": "--batch-size", "lr": "--lr",
                 "min_lr": "--min-lr", "warmup_steps": "--warmup", "ema_decay": "--ema",
                 "grad_clip": "--grad-clip", "bf16": "--bf16", "device": "--device",
-                "seed": "--seed", "ckpt_every": "--ckpt-every", "log_every": "--log-every"}
+                "seed": "--seed", "ckpt_every": "--ckpt-every", "keep_every": "--keep-every",
+                "log_every": "--log-every"}

@@ -68,7 +68,9 @@ def _bucket(rng):
 def _large_bowl(rng):
     r, wall = _u(rng, 0.085, 0.13), _u(rng, 0.008, 0.012)
     foot = 0.15 * r
-    depth = foot + _u(rng, max(MIN_LARGE_HEIGHT, 0.55 * r), 0.8 * r)
+    lo = max(MIN_LARGE_HEIGHT, 0.55 * r)
+    # r < 8.75 cm: 0.8 r is below the minimum height; take the minimum (same random stream)
+    depth = foot + _u(rng, lo, max(lo, 0.8 * r))
     outer = m3.Manifold.sphere(r, 2 * SEGMENTS)
     shell = outer - m3.Manifold.sphere(r - wall, 2 * SEGMENTS)
     lo, hi = -r + foot, -r + depth

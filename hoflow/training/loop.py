@@ -235,6 +235,8 @@ class Trainer:
                 bar.update(1)
                 if self.state.step % cfg.ckpt_every == 0 or self.state.step == cfg.max_steps:
                     self.save()
+                if cfg.keep_every and self.state.step % cfg.keep_every == 0:
+                    self.save(self.out_dir / f"step_{self.state.step:07d}.pt")
             barrier(self.dist)   # rank 0 wrote the last checkpoint before any rank goes on
         finally:
             bar.close()

@@ -255,3 +255,22 @@ def test_two_hand_sequences_round_trip_through_the_store(mix_run, tmp_path):
     from hoflow.training.hand_items import HandItems
     items = HandItems(Store(tmp_path / "store"), "train")
     assert len(items) == 5                                     # 2 + 2 + 1: one per present hand
+
+
+def test_large_bowl_of_the_smallest_radius_is_built():
+    # regression: r = 8.5 cm made the depth range (max(7 cm, 0.55 r), 0.8 r = 6.8 cm) empty
+    # and `hoflow data synth --num-objects 120` died on object 51 with "high - low < 0"
+    import numpy as np
+    from hoflow.synth import objects_large
+
+    class LowRNG:   # every uniform draw at its lower bound: r = 8.5 cm, the smallest radius
+        def uniform(self, lo, hi):
+            assert lo <= hi
+            return lo
+
+        def choice(self, xs):
+            return xs[0]
+    v, f, params, name = objects_large._large_bowl(LowRNG())
+    assert params["radius"] == 0.085 and name == "bowl"
+    assert np.isclose(params["depth"], 0.15 * 0.085 + objects_large.MIN_LARGE_HEIGHT)
+    assert len(f) > 0

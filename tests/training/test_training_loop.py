@@ -114,3 +114,16 @@ def test_ddp_two_ranks_match_single_process(tmp_path):
     for k, v in single.model.state_dict().items():
         assert torch.equal(w0[k], w1[k]), k                # ranks bit-identical
         torch.testing.assert_close(w0[k], v, rtol=1e-5, atol=1e-6)  # = single process
+
+
+def test_keep_every_keeps_step_snapshots(tmp_path):
+    # --keep-every N: step_NNNNNNN.pt at every multiple of N, each the state at that step
+    from hoflow.checkpoints import RunCheckpoint
+    t = make_trainer(tmp_path / "run", steps=12, keep_every=4)
+    t.fit()
+    kept = sorted(p.name for p in (tmp_path / "run").glob("step_*.pt"))
+    assert kept == ["step_0000004.pt", "step_0000008.pt", "step_0000012.pt"]
+    assert RunCheckpoint.from_file(tmp_path / "run" / "step_0000008.pt").step == 8
+    last = RunCheckpoint.from_file(tmp_path / "run" / "last.pt")
+    twelve = RunCheckpoint.from_file(tmp_path / "run" / "step_0000012.pt")
+    assert all(torch.equal(last.model[k], twelve.model[k]) for k in last.model)
