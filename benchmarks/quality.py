@@ -1,21 +1,33 @@
 """The synthetic-data quality protocol, end to end at a fixed budget, as one command.
 
-    python -m benchmarks.quality --workdir runs/quality            # 67 min on 2 quiet cores
-    python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, about 1 min
+    python -m benchmarks.quality --workdir runs/quality            # ~72 min on 2 quiet cores
+    python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, a few minutes
     python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
+
+(Full budget: 67 min measured before the R4 + refine and text-motion steps were added; they
+add an estimated 5 min. Quick: 4.4-4.8 min measured on the shared 2-core machine, load 3-4.)
 
 Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.log):
 
-1. ``hoflow data synth`` (fixed seed) -> ``hoflow data prepare --dataset synthetic`` (objects
-   held out for the test split)
+1. ``hoflow data synth --hands mix`` (fixed seed; the two-hand mix, the CLI's default) ->
+   ``hoflow data prepare --dataset synthetic`` (objects held out for the test split)
 2. ``hoflow train vae`` (small preset) -> ``hoflow evaluate-vae`` (E_j, E_v, E_o, CD_o)
 3. ``hoflow encode`` -> ``hoflow train flow`` for R4 (``--variant mar``) and R3
    (``--variant parallel``, sampled with 1 iteration); R1 (``--variant pose`` on
    ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so
-4. ``hoflow sample`` on the held-out test pairs -> ``hoflow evaluate`` with both protocols
-   (exact, latenthoi), also on the ground-truth test sequences
-5. the paper-style table (IV, ID, CR, IVU, Phy, SD per method and protocol) and the VAE's
-   reconstruction metrics, printed and saved to benchmarks/results/quality.md
+4. ``hoflow sample --no-refine`` on the held-out test pairs (R1 / R3 / R4 rows: the raw model
+   output, as the paper compares models), and the "R4 + refine" row: ``hoflow sample`` with
+   its default refinement, same seed, so those are the raw R4 samples refined
+5. ``hoflow evaluate`` with both protocols (exact, latenthoi) on every row and on the
+   ground-truth test sequences, and ``hoflow evaluate --evaluator synthetic --evaluator-only``
+   (the text-motion evaluator: R-precision, FID, MM-Dist, Diversity, MultiModality, action
+   accuracy; FID of generated rows vs the test ground truth, of the ground truth vs the train
+   split: the floor); the hand-set match (samples whose hands are their pair's) where the
+   data has more than one hand set
+6. the paper-style table (IV, ID, CR, IVU, Phy, SD per method and protocol), the text
+   faithfulness table, action accuracy per intent and the VAE's reconstruction metrics,
+   printed and saved to benchmarks/results/quality.md (a --quick run: WORKDIR/quality_quick.md,
+   so a smoke run never replaces the saved result; --results-dir / --name override)
 
 ``--reuse`` skips a step whose output exists (a store, a last.pt, a folder of samples, an
 evaluation JSON); without it an existing WORKDIR is refused unless ``--force``.
@@ -34,10 +46,17 @@ from pathlib import Path
 
 from benchmarks.common import Table, command_line, fmt, machine_info, render_report, \
     save_report
+from benchmarks.quality_tables import PROTOCOLS, data_hands_note, hand_match, intent_table, \
+    paper_table, refinement_note, store_hand_sets, text_table, vae_table
 from hoflow.errors import HoflowError, InputError
 from hoflow.utils.io import atomic_write_text
 
-PROTOCOLS = ("exact", "latenthoi")
+__all__ = ["BUDGETS", "Runner", "StepFailed", "hand_match", "store_hand_sets", "paper_table",
+           "vae_table", "text_table", "intent_table", "run_protocol", "main"]
+
+GT = "ground truth (synthetic test)"
+REFINED = "R4 + refine"
+EVALUATOR_SEED = 1001   # the bundled 'synthetic' evaluator's data seed (MODEL_CARD.md)
 
 # budgets: full (67 min measured on a quiet 2-core CPU, benchmarks/results/quality.md: the small
 # VAE runs ~2.6 s/step at batch 16 with two threads (43 min), each small flow ~0.25 s/step at
@@ -128,49 +147,16 @@ def write_ground_truth(store: Path, out: Path, split: str = "test",
     return n
 
 
-def _dataset_metrics(path: Path) -> dict:
-    rep = json.loads(path.read_text())
-    ds = rep["datasets"]
-    return next(iter(ds.values())) if ds else {}
-
-
-def _side_pair(d: dict, key: str, scale: float = 1.0) -> str:
-    r, l = d.get(f"{key}_r"), d.get(f"{key}_l")
-    rs = fmt(None if r is None else r * scale)
-    return rs if l is None else f"{rs} / {fmt(l * scale)}"
-
-
-def paper_table(evals: dict[str, dict[str, Path | str]]) -> Table:
-    """evals[method][protocol] = evaluation JSON path, or a reason string (not available)."""
-    t = Table(["method", "protocol", "n", "IV r/l (cm³)", "ID r/l (cm)", "CR r/l (%)",
-               "IVU (cm)", "Phy (%)", "SD_rms (m)", "SD_squared (m²)"])
-    for method, per in evals.items():
-        for prot in PROTOCOLS:
-            v = per.get(prot)
-            if not isinstance(v, Path):
-                t.add([method, prot] + ["-"] * 7 + [str(v or "not available")])
-                continue
-            d = _dataset_metrics(v)
-            phy = d.get("Phy")
-            t.add([method, prot, str(d.get("num_sequences", "-")), _side_pair(d, "IV"),
-                   _side_pair(d, "ID"), _side_pair(d, "CR", 100.0), fmt(d.get("IVU")),
-                   fmt(None if phy is None else 100 * phy), fmt(d.get("SD_rms")),
-                   fmt(d.get("SD_squared"))])
-    return t
-
-
-def vae_table(path: Path | None) -> Table:
-    t = Table(["E_j (mm)", "E_v (mm)", "E_o (mm)", "CD_o (cm²)", "test items"])
-    if path is None or not path.exists():
-        t.add(["-"] * 5)
-        return t
-    d = json.loads(path.read_text())
-    t.add([fmt(d.get("E_j_mm")), fmt(d.get("E_v_mm")), fmt(d.get("E_o_mm")),
-           fmt(d.get("CD_o_cm2")), str(d.get("items", "-"))])
-    return t
-
+def _sample_args(ckpt: Path, store: Path, out: Path, b: dict, seed: int,
+                 extra: list[str]) -> list[str]:
+    pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
+    return ["sample", "--checkpoint", str(ckpt), "--data", str(store), "--split", "test",
+            "--num-samples", str(b["num_samples"]), "--seed", str(seed), "--out", str(out),
+            "--no-view", "--no-metrics", "--force", *pairs, *extra]
 
 def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
+    """Every step of the protocol (module docstring) into WORKDIR; returns the report's
+    (heading, table) sections and its notes."""
     w = Path(args.workdir)
     env = dict(os.environ)
     if args.threads:
@@ -179,8 +165,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
     synth, store = w / "synth", w / "store"
     r.step("synth", ["data", "synth", "--out", str(synth), "--num-objects", str(b["num_objects"]),
                      "--per-object", str(b["per_object"]), "--seed", str(args.seed),
-                     "--frames", str(b["frames"]), "--workers", str(args.workers), "--quiet",
-                     "--force"],
+                     "--frames", str(b["frames"]), "--hands", args.hands,
+                     "--workers", str(args.workers), "--quiet", "--force"],
            done=synth / "manifest.json")
     r.step("prepare", ["data", "prepare", "--dataset", "synthetic", "--root", str(synth),
                        "--out", str(store), "--frames", str(b["frames"]),
@@ -199,8 +185,9 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                       "--no-progress", *dev], done=w / "encoded.ok")
     (w / "encoded.ok").write_text("tokens written\n")
     notes: list[str] = []
-    runs = {"R4 (full model)": ("mar", w / "flow_r4", []),
-            "R3 (parallel latents)": ("parallel", w / "flow_r3", ["--steps", "1"])}
+    # method -> (variant, tag, extra sample flags); every model row is the raw model output
+    runs = {"R4 (full model)": ("mar", "r4", []),
+            "R3 (parallel latents)": ("parallel", "r3", ["--steps", "1"])}
     if args.no_r1:
         r1_reason = "R1: not requested (--no-r1)"
     else:
@@ -209,18 +196,16 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             r.step("encode_pose", ["encode", "--pose", "--data", str(store), "--force",
                                    "--no-progress"], done=w / "encoded_pose.ok")
             (w / "encoded_pose.ok").write_text("pose tokens written\n")
-            runs = {"R1 (pose space)": ("pose", w / "flow_r1", []), **runs}
+            runs = {"R1 (pose space)": ("pose", "r1", []), **runs}
         except StepFailed as e:
             r1_reason = f"R1: not available ({e})"
-    evals: dict[str, dict] = {}
     gt = w / "samples_gt"
     if not (args.reuse and gt.exists()):
         shutil.rmtree(gt, ignore_errors=True)
         write_ground_truth(store, gt)
-    evals["ground truth (synthetic test)"] = {}
-    jobs = [("ground truth (synthetic test)", "gt", gt)]
-    for method, (variant, out, sample_extra) in runs.items():
-        tag = out.name.split("_")[-1]
+    jobs = [(GT, "gt", gt)]     # (method, tag, folder of motion files)
+    for method, (variant, tag, sample_extra) in runs.items():
+        out = w / f"flow_{tag}"
         try:
             vae_arg = [] if variant == "pose" else ["--vae", str(vae)]
             r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
@@ -229,21 +214,24 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                                                       b["flow_lr"], out, args.seed)],
                    done=out / "last.pt")
             samples = w / f"samples_{tag}"
-            pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
-            r.step(f"sample_{tag}", ["sample", "--checkpoint", str(out / "last.pt"), "--data",
-                                     str(store), "--split", "test", "--num-samples",
-                                     str(b["num_samples"]), "--seed", str(args.seed), "--out",
-                                     str(samples), "--no-view", "--no-metrics", "--force",
-                                     *pairs, *sample_extra, *dev], done=samples / "done.ok")
-            (samples / "done.ok").write_text("sampled\n")
-            evals[method] = {}
+            r.step(f"sample_{tag}", _sample_args(out / "last.pt", store, samples, b, args.seed,
+                                                 ["--no-refine", *sample_extra, *dev]),
+                   done=samples / "done.ok")
+            (samples / "done.ok").write_text("sampled (raw, --no-refine)\n")
             jobs.append((method, tag, samples))
         except StepFailed as e:
             if variant != "pose":
                 raise
             r1_reason = f"R1: not available ({e})"
-            runs.pop(method)
-            break
+            continue
+        if tag == "r4":   # the same seed's R4 samples, refined (default RefineConfig)
+            refined = w / "samples_r4_refine"
+            r.step("sample_r4_refine", _sample_args(out / "last.pt", store, refined, b,
+                                                    args.seed, dev), done=refined / "done.ok")
+            (refined / "done.ok").write_text("sampled and refined (default RefineConfig)\n")
+            jobs.append((REFINED, "r4_refine", refined))
+    evals: dict[str, dict] = {m: {} for m, _, _ in jobs}
+    texts: dict[str, Path | str] = {}
     for method, tag, folder in jobs:
         for prot in PROTOCOLS:
             out = w / f"eval_{tag}_{prot}.json"
@@ -251,10 +239,28 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                                               "--out", str(out), "--force", "--no-progress"],
                    done=out)
             evals[method][prot] = out
+        if args.evaluator == "none":
+            texts[method] = "not requested (--evaluator none)"
+            continue
+        out = w / f"eval_{tag}_text.json"
+        r.step(f"evaluate_{tag}_text", ["evaluate", str(folder), "--evaluator", args.evaluator,
+                                        "--evaluator-only", "--reference", str(store),
+                                        "--reference-split", "train" if tag == "gt" else "test",
+                                        "--out", str(out), "--force", "--no-progress"],
+               done=out)
+        texts[method] = out
+    sets = store_hand_sets(store)
+    names = set(sets["train"]) | set(sets["test"])
+    if len(names) > 1:
+        hands = {m: hand_match(store, folder) for m, _, folder in jobs}
+    else:
+        hands = {m: f"- (one hand set: {', '.join(sorted(names))})" for m, _, _ in jobs}
     if r1_reason:
-        evals = {"ground truth (synthetic test)": evals.pop("ground truth (synthetic test)"),
-                 "R1 (pose space)": {p: r1_reason for p in PROTOCOLS}, **evals}
+        first = {GT: evals.pop(GT)}
+        evals = {**first, "R1 (pose space)": {p: r1_reason for p in PROTOCOLS}, **evals}
+        texts = {GT: texts.pop(GT), "R1 (pose space)": r1_reason, **texts}
         notes.append(r1_reason)
+    notes += _notes(args, evals, texts, w, sets)
     times = Table(["step", "seconds", "status"])
     for name, dt, st in r.times:
         times.add([name, fmt(dt), st])
@@ -263,9 +269,34 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
         notes.append(f"the steps' own times add up to {steps_total / 60:.1f} min "
                      "(reused steps counted as timed when they ran)")
     sections = [("Paper-style table (held-out objects)", paper_table(evals)),
+                ("Text faithfulness (held-out objects)", text_table(texts, hands)),
+                ("Action accuracy per intent, % (n)", intent_table(texts)),
                 ("Inter-VAE reconstruction (test split)", vae_table(w / "vae_eval.json")),
                 ("Step times", times)]
     return sections, notes
+
+
+def _notes(args, evals: dict, texts: dict, w: Path, sets: dict) -> list[str]:
+    """What the rows are: raw vs refined motion, the evaluator, the data's hand sets."""
+    out = [f"R1 / R3 / R4 rows: the raw model output (hoflow sample --no-refine); {REFINED}: "
+           "the same checkpoint and seed sampled with hoflow sample's default refinement "
+           "(default RefineConfig), i.e. the raw R4 samples refined",
+           refinement_note(evals)]
+    if any(isinstance(v, Path) for v in texts.values()):
+        ev = ("the bundled 'synthetic' evaluator, trained on synthetic data of seed "
+              f"{EVALUATOR_SEED} (its procedural objects differ from this run's seed-"
+              f"{args.seed} instances; it never trained a generator)"
+              if args.evaluator in ("synthetic", "bundled") else f"evaluator {args.evaluator}")
+        out.append(f"text faithfulness: {ev}; R-precision in batches of 32 (fewer texts when "
+                   "a row has < 32 motions), MM-Dist / Diversity / MultiModality in its "
+                   "embedding's units; FID of generated rows vs the test ground truth, of the "
+                   "ground-truth row vs the train split (the floor); hand set match = share of "
+                   "motions whose hands (right / left / both) equal their prompt-object pair's")
+        if args.evaluator in ("synthetic", "bundled") and args.seed == EVALUATOR_SEED:
+            out.append(f"WARNING: --seed {args.seed} is the evaluator's data seed: its training "
+                       "objects are this run's test objects")
+    out.append(data_hands_note(w / "synth" / "manifest.json", sets))
+    return out
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -282,10 +313,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=2, help="synth worker processes (2)")
     p.add_argument("--threads", type=int, default=None, help="OMP threads of each step")
     p.add_argument("--no-r1", action="store_true", help="skip the pose-space R1 row")
+    p.add_argument("--hands", default="mix", choices=("mix", "right", "left", "both"),
+                   help="hoflow data synth --hands (default mix: the two-hand mix)")
+    p.add_argument("--evaluator", default="synthetic",
+                   help="text-motion evaluator: 'synthetic' (bundled, default), a checkpoint "
+                        "from hoflow train evaluator, or 'none' (no text faithfulness table)")
     for k in ("vae_steps", "flow_steps", "num_objects", "per_object", "num_samples"):
         p.add_argument("--" + k.replace("_", "-"), type=int, default=None,
                        help=f"override the budget's {k}")
-    p.add_argument("--results-dir", default=None)
+    p.add_argument("--results-dir", default=None,
+                   help="where the report goes (default benchmarks/results; --quick: WORKDIR)")
     p.add_argument("--name", default=None, help="result file name (quality / quality_quick)")
     return p.parse_args(argv)
 
@@ -329,8 +366,10 @@ def main(argv=None) -> int:
                          command=command_line(["quality"] + argv_list), machine=machine,
                          notes=notes)
     print(text)
+    # a smoke run never replaces the saved result: it writes into its workdir
+    results_dir = args.results_dir or (w if args.quick else None)
     path = save_report(args.name or ("quality_quick" if args.quick else "quality"), text,
-                       args.results_dir)
+                       results_dir)
     print(f"wrote {path}")
     return 0
 

@@ -25,7 +25,9 @@ Layout (all keys optional except ``format``, ``format_version``, ``kind``, ``con
                       vae:            {"vae": VAEConfig dict, "hand": "builtin" | "mano"}
                       flow, pipeline: {"flow": FlowConfig dict, "token_mean", "token_std":
                                        lists (D,), "vae": the VAE's config above or None
-                                       (pose tokens), "hands": [...], "fps", "frames"}
+                                       (pose tokens), "hands": [...], "fps", "frames",
+                                       "hand_presence": "predicted" (only then; absent =
+                                       "fixed")}
     train_config    TrainConfig dict (runs)
     model           state_dict
     ema             state_dict of the EMA weights (or absent)
@@ -230,7 +232,11 @@ class GeneratorCheckpoint:
     Read from a ``flow`` run (the flow's EMA weights preferred, the frozen VAE from the run)
     or a ``pipeline`` bundle (:meth:`save`); ``vae`` is None for pose-token (R1) models.
     Tokens are standardised per channel: the sampler's output is ``x * token_std +
-    token_mean`` (each a list of ``flow_config.token_dim`` floats)."""
+    token_mean`` (each a list of ``flow_config.token_dim`` floats).
+
+    ``hand_presence``: "fixed" (every sample has ``hands``: right-only data, and every file
+    written before this field existed) or "predicted" (trained on mixed hand sets: ``hands``
+    are the sides the model can generate, and its presence head picks each sample's)."""
 
     flow_config: FlowConfig
     flow_weights: dict                       # state_dict of the FlowModel
@@ -244,6 +250,7 @@ class GeneratorCheckpoint:
     step: int | None = None                  # training steps behind the weights
     source: str | None = None                # the flow run a bundle was packed from
     card: dict = field(default_factory=dict)  # model card entries of a bundle
+    hand_presence: str = "fixed"             # 'fixed' | 'predicted' (see the class docstring)
 
     @property
     def hand(self) -> str:
@@ -255,7 +262,9 @@ class GeneratorCheckpoint:
         return {"flow": self.flow_config.to_dict(), "token_mean": list(self.token_mean),
                 "token_std": list(self.token_std),
                 "vae": self.vae.config_dict() if self.vae is not None else None,
-                "hands": list(self.hands), "fps": self.fps, "frames": self.frames}
+                "hands": list(self.hands), "fps": self.fps, "frames": self.frames,
+                **({"hand_presence": self.hand_presence}
+                   if self.hand_presence != "fixed" else {})}   # old layout kept for "fixed"
 
     def run_extra(self, **provenance: Any) -> dict:
         """The ``extra`` entry of a flow run: ``provenance`` (e.g. ``data``, ``vae_checkpoint``)
@@ -296,12 +305,19 @@ class GeneratorCheckpoint:
         for key in ("token_mean", "token_std"):
             if key not in conf:
                 raise InputError(src, f"config.{key}", "the token statistics", got="none")
-        return cls(flow_config=FlowConfig.from_dict(conf["flow"], f"{src} config"),
+        flow_config = FlowConfig.from_dict(conf["flow"], f"{src} config")
+        presence = conf.get("hand_presence", "fixed")
+        if presence not in ("fixed", "predicted") or (presence == "predicted" and
+                                                       not flow_config.presence_head):
+            raise InputError(src, "config.hand_presence", "'fixed', or 'predicted' with the "
+                             "flow config's presence_head on", got=repr(presence))
+        return cls(flow_config=flow_config,
                    flow_weights=run.weights(use_ema), token_mean=conf["token_mean"],
                    token_std=conf["token_std"], vae=vae,
                    hands=list(conf.get("hands", ["right"])), fps=float(conf.get("fps", 20.0)),
                    frames=conf.get("frames"), kind=run.kind, step=run.step,
-                   source=run.extra.get("source"), card=dict(run.extra.get("card") or {}))
+                   source=run.extra.get("source"), card=dict(run.extra.get("card") or {}),
+                   hand_presence=presence)
 
     @classmethod
     def from_file(cls, path: str | Path, use_ema: bool = True,

@@ -54,6 +54,7 @@ COMMANDS: dict[str, str] = {
     "encode": "encode a data store into latent tokens with a trained VAE",
     "sample": "sample from a trained model on a data store split",
     "bundle": "pack a flow checkpoint into a small inference-only one",
+    "recipe": "run (or print, --dry-run) the paper's training + evaluation recipe end to end",
 }
 
 # old spellings -> the command that replaced them: one line naming it (exit 2), not a parse error

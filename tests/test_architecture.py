@@ -39,10 +39,11 @@ ALLOWED: dict[str, set[str]] = {
     "synth": _DATA | {"metrics"},
     "sampling": _DATA | {"models"},
     "refine": _DATA,
-    "pipeline": _DATA | {"models", "sampling", "metrics", "viz", "refine"},
-    "training": _DATA | {"models", "sampling", "metrics", "synth", "refine"},
+    "evaluator": _DATA | {"models", "metrics", "synth"},   # text-motion evaluator (issue 16)
+    "pipeline": _DATA | {"models", "sampling", "metrics", "viz", "refine", "evaluator"},
+    "training": _DATA | {"models", "sampling", "metrics", "synth", "refine", "evaluator"},
     "commands": _DATA | {"models", "sampling", "metrics", "viz", "synth", "pipeline",
-                         "training", "refine"},
+                         "training", "refine", "evaluator"},
     "cli": _BASE | {"commands"},
     "__main__": {"cli"},
 }

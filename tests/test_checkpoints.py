@@ -151,8 +151,19 @@ def test_bundled_checkpoint_equals_a_raw_load():
     gen = GeneratorCheckpoint.from_file(path)
     conf = gen.config_dict()
     assert gen.kind == "pipeline" and set(conf) == set(raw["config"])
-    assert {k: v for k, v in conf.items() if k != "flow"} == \
-        {k: v for k, v in raw["config"].items() if k != "flow"}
+    assert {k: v for k, v in conf.items() if k not in ("flow", "vae")} == \
+        {k: v for k, v in raw["config"].items() if k not in ("flow", "vae")}
+    # VAE config: the stored keys unchanged; keys added since at the values of the model the
+    # checkpoint was trained as (issue 18: ablation switches on, padded frames masked)
+    vae, raw_vae = conf["vae"]["vae"], raw["config"]["vae"]["vae"]
+    assert conf["vae"]["hand"] == raw["config"]["vae"]["hand"]
+    assert {k: vae[k] for k in raw_vae if k != "loss"} == {k: v for k, v in raw_vae.items()
+                                                            if k != "loss"}
+    assert {k: vae["loss"][k] for k in raw_vae["loss"]} == raw_vae["loss"]
+    assert {k: vae[k] for k in set(vae) - set(raw_vae)} == {
+        k: True for k in ("object_kinematics", "hand_kinematics", "separate_latents")}
+    assert {k: vae["loss"][k] for k in set(vae["loss"]) - set(raw_vae["loss"])} == {
+        "pad_loss": "mask"}
     # flow config: the stored keys unchanged; keys added since load at their legacy defaults
     flow = conf["flow"]
     assert {k: flow[k] for k in raw["config"]["flow"]} == raw["config"]["flow"]

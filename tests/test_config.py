@@ -70,7 +70,8 @@ def test_set_typo_on_the_cli_is_exit_2_and_one_line(stage, tmp_path, capsys):
 
 
 def test_presets_are_factories():
-    assert sorted(VAE_PRESETS) == sorted(FLOW_PRESETS) == ["paper", "small", "tiny"]
+    assert sorted(VAE_PRESETS) == sorted(FLOW_PRESETS) == ["paper", "paper-exact", "small",
+                                                           "tiny"]
     for presets in (VAE_PRESETS, FLOW_PRESETS):
         for name, make in presets.items():
             a, b = make(), make()
@@ -135,9 +136,11 @@ def test_train_stage_defaults_are_checked():
 
 
 # parameter counts of the presets (builtin hand): a change of a preset's size is deliberate
-# (+ 4 x hidden: the two condition LayerNorms of cond_norm="layernorm")
-FLOW_PARAMS = {"tiny": 418_176 + 4 * 64, "small": 8_932_096 + 4 * 256,
-               "paper": 295_284_864 + 4 * 1024}
+# (+ 4 x hidden: the two condition LayerNorms of cond_norm="layernorm"; + h^2 + 5 h + 2: the
+# hand-presence head, LayerNorm + Linear(h, h) + Linear(h, 2))
+FLOW_PARAMS = {"tiny": 418_176 + 4 * 64 + 64 ** 2 + 5 * 64 + 2,
+               "small": 8_932_096 + 4 * 256 + 256 ** 2 + 5 * 256 + 2,
+               "paper": 295_284_864 + 4 * 1024 + 1024 ** 2 + 5 * 1024 + 2}
 VAE_PARAMS = {"tiny": 115_580, "small": 2_051_756, "paper": 36_948_588}
 
 

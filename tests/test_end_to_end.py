@@ -144,9 +144,10 @@ def test_ablation_variants_pose_and_parallel(store):
     from hoflow.training.pose_tokens import encode_pose_store
 
     data = store / "store"
-    shapes = encode_pose_store(data, force=True, progress=False)
+    shapes = encode_pose_store(data, force=True, progress=False, frame="translation")
     assert shapes["train"] == (8, F // 4, 4 * 2 * FRAME_DIM)
-    # decoding pose tokens gives back the (scene-frame) motion exactly
+    # decoding pose tokens gives back the (scene-frame) motion exactly (the 'translation'
+    # frame here; the default 'full' frame: tests/training/test_pose_frame.py)
     from hoflow.training.hand_items import HandItems
     b = HandItems(Store(data), "train").__getitems__([0])
     tok = torch.from_numpy(Store(data).split("train").batch([0], ["pose_tokens"])["pose_tokens"])

@@ -37,7 +37,8 @@ def add_training_args(p: argparse.ArgumentParser, stage: str) -> None:
     types = typing.get_type_hints(TrainConfig)   # int / float / bool / str
     p.add_argument("--data", required=True, help="a data store (hoflow data prepare)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, logs)")
-    p.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
+    p.add_argument("--preset", default="small",
+                   help="tiny | small | paper | paper-exact (default small)")
     for name, text in _HELP.items():
         opt, default = OPTION_NAMES[name], getattr(defaults, name)
         if types[name] is bool:   # a switch: on when given

@@ -17,6 +17,7 @@ EXAMPLES = """examples:
   hoflow demo --text "pour from the bottle" --object-family bottle --num-samples 4 --force
   hoflow demo --out /tmp/demo --force
   hoflow demo --no-refine --out /tmp/raw --force   # the model's raw output, unrefined
+  hoflow demo --hands left --checkpoint runs/flow/last.pt   # a model trained on both hands
 
 Open the printed index.html in any browser (it works offline, from file://).
 """

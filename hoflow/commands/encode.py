@@ -8,13 +8,22 @@ EXAMPLES = """examples:
   hoflow encode --checkpoint runs/vae/last.pt --data data/store
   hoflow encode --checkpoint runs/vae/last.pt --data data/store --splits train --force
   hoflow encode --pose --data data/store        # pose-space tokens for the R1 ablation
+  hoflow encode --pose --checkpoint runs/vae/last.pt --data data/store   # in that VAE's frame
+  hoflow encode --pose --frame translation --data data/store             # world axes kept
 """
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", default=None, help="a VAE checkpoint (not with --pose)")
+    p.add_argument("--checkpoint", default=None, help="a VAE checkpoint (with --pose: only "
+                   "its scene frame and hand model are used)")
     p.add_argument("--pose", action="store_true", help="write pose-space tokens for the R1 "
                    "ablation instead (no VAE)")
+    p.add_argument("--frame", choices=("full", "translation"), default=None,
+                   help="--pose: the scene frame (default: the --checkpoint VAE's, else the VAE "
+                   "default 'full')")
+    p.add_argument("--hand", choices=("builtin", "mano"), default=None,
+                   help="--pose: the hand model of the 'full' frame's rest wrist (default: the "
+                   "--checkpoint VAE's, else builtin)")
     p.add_argument("--data", required=True, help="the data store to add `tokens` to")
     p.add_argument("--splits", default=None, help="comma-separated (default: all)")
     p.add_argument("--batch-size", type=int, default=32)
@@ -36,13 +45,23 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--batch-size", None, "at least 1", got=args.batch_size)
     if not args.pose and not args.checkpoint:
         raise InputError("--checkpoint", None, "a VAE checkpoint (or --pose)")
+    if not args.pose and (args.frame or args.hand):
+        raise InputError("--frame/--hand", None, "only with --pose (a VAE encodes in its own "
+                         "frame, with its own hand)", got=args.frame or args.hand)
     splits = args.splits.split(",") if args.splits else None
     store = Store(args.data)             # the store and its splits, before the VAE loads
     for s in splits or []:
         store.split(s)
     if args.pose:
+        vae = None
+        if args.checkpoint:
+            from hoflow.checkpoints import VAECheckpoint
+            vae = VAECheckpoint.from_file(args.checkpoint)
         shapes = encode_pose_store(args.data, splits, args.batch_size, args.force,
-                                   progress=not args.no_progress)
+                                   progress=not args.no_progress, frame=args.frame,
+                                   vae_config=vae and vae.config,
+                                   hand=args.hand or (vae.hand if vae else "builtin"),
+                                   mano_dir=args.mano_dir)
     else:
         dev = resolve_device(args.device)
         model = load_vae(args.checkpoint, device=dev, mano_dir=args.mano_dir)

@@ -35,6 +35,7 @@ it measures: refined (hoflow generate / demo / sample by default), raw model out
 
 examples:
   hoflow evaluate samples/ --out metrics.json
+  hoflow evaluate samples/ --evaluator synthetic --reference data/store --out metrics.json
   hoflow evaluate a.npz b.npz --protocol latenthoi --out metrics_latenthoi.json --force
   hoflow evaluate samples/ --hand mano --mano-dir ~/mano/models
 """
@@ -57,6 +58,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--skip-bad", action="store_true",
                         help="report motion files that cannot be evaluated and go on")
+    from hoflow.commands._evaluate_text import HELP, add_evaluator_args
+    add_evaluator_args(parser)
+    parser.epilog = (parser.epilog or "") + "\n" + HELP
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,6 +75,11 @@ def run(args: argparse.Namespace) -> int:
                          got=args.contact_threshold)
     if args.out:
         check_output_file(args.out, args.force)  # fail before the work, not after
+    from hoflow.commands import _evaluate_text
+    with stage("loading the evaluator"):
+        text_ev = _evaluate_text.check(args)   # None without --evaluator
+    if args.evaluator_only:
+        return _text_only(args, text_ev)
     with stage("loading motion files"):
         files, sides = _readable(find_motion_files(args.paths), args.skip_bad)
     if args.hand == "mano":  # every file would fail on it: say so once, up front
@@ -83,6 +92,27 @@ def run(args: argparse.Namespace) -> int:
         report = _evaluate(files, hands, args)
     report["hand_model"] = args.hand
     print(format_table(report))
+    if text_ev is not None:
+        with stage("computing text-motion metrics"):
+            _evaluate_text.add_report(report, text_ev, [r["path"] for r in report["sequences"]],
+                                      args)
+    if args.out:
+        with stage("writing the report"):
+            atomic_write_text(args.out, to_json(report), force=args.force)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _text_only(args: argparse.Namespace, text_ev) -> int:
+    """``--evaluator-only``: the text-motion metrics of PATHs (motion files or a store)."""
+    from hoflow.commands._evaluate_text import add_report
+    from hoflow.errors import stage
+    from hoflow.metrics.evaluate import to_json
+    from hoflow.utils.io import atomic_write_text
+
+    report: dict = {}
+    with stage("computing text-motion metrics"):
+        add_report(report, text_ev, args.paths, args)
     if args.out:
         with stage("writing the report"):
             atomic_write_text(args.out, to_json(report), force=args.force)

@@ -31,6 +31,7 @@ EXAMPLES = f"""examples:
       --steps 18 --cfg 1.5 --solver heun --device cuda
   hoflow generate --text "lift the mug" --object mug.obj --no-refine     # raw model output
   hoflow generate --text "lift the mug" --object mug.obj --refine-steps 100
+  hoflow generate --text "lift the box with both hands" --object box.obj --hands both
 
 --steps is the number of unmasking iterations (the paper's 18); --ode-steps the flow-head
 ODE steps per iteration; both at least 1. Every sample is then refined (on by default): its
@@ -63,6 +64,9 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=arg_type(frames_value), default=None,
                    help="frames (multiple of 4; default 160)")
     p.add_argument("--checkpoint", default="small", help="'small' (bundled) or a checkpoint")
+    p.add_argument("--hands", choices=("auto", "right", "left", "both"), default="auto",
+                   help="hands in each sample: auto (default: the model decides, from the "
+                        "prompt for a model trained on mixed hand sets), right, left, both")
     p.add_argument("--hand", choices=("builtin", "mano"), default="builtin",
                    help="hand model for the viewer and metrics")
     p.add_argument("--mano-dir", default=None)
@@ -103,7 +107,7 @@ def output_options(args: argparse.Namespace) -> dict:
             "ode_steps": args.ode_steps, "cfg": args.cfg, "solver": args.solver,
             "frames": args.frames, "bf16": args.bf16, "force": args.force,
             "metrics": not args.no_metrics, "view": not args.no_view, "hand": args.hand,
-            "mano_dir": args.mano_dir, "refine": refine_option(args)}
+            "mano_dir": args.mano_dir, "refine": refine_option(args), "hands": args.hands}
 
 
 def refine_option(args: argparse.Namespace):

@@ -14,6 +14,7 @@ EXAMPLES = """examples:
       --out samples/test
   hoflow evaluate samples/test --out samples/test/eval.json     # the paper's metrics
   hoflow sample --checkpoint runs/flow/last.pt --data data/store --no-refine --out samples/raw
+  hoflow sample --checkpoint runs/flow/last.pt --data data/store --hands both --out samples/2h
 
 Samples are refined (contact-aware, see hoflow generate --help) unless --no-refine.
 """
@@ -44,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device, mano_dir=args.mano_dir)
     names = [f"{i:03d}_{slug(t)}_{o.name}" for i, (t, o) in enumerate(pairs)]
     done = write_outputs(pipe, pairs, args.out, names=names, **output_options(args))
+    _record_intents(done.files, args.data, args.split, len(pairs), args.num_samples)
     print(json.dumps({"sequences": done.sequences,
                       "seconds_per_sequence": done.seconds_per_sequence,
                       "refined": done.refined,
@@ -51,3 +53,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {done.sequences} motion files to {args.out}; "
           f"run `hoflow evaluate {args.out}` for the full metric table")
     return 0
+
+
+def _record_intents(files: list, data: str, split: str, num_pairs: int, k: int) -> None:
+    """Put the intent of each pair's source sequence (its ``metadata["intent"]``, or its
+    prompt inverted through the synthetic templates) into its samples' ``metadata["intent"]``,
+    the label ``hoflow evaluate --evaluator`` scores action accuracy against (rewritten
+    atomically; pairs without an intent are left as they are)."""
+    from hoflow.data.sequence import Sequence
+    from hoflow.evaluator.labels import pair_intents
+
+    intents = pair_intents(data, split)[:num_pairs]
+    for i, f in enumerate(files):
+        intent = intents[i // k] if i // k < len(intents) else None
+        if intent is not None:
+            seq = Sequence.load(f)
+            seq.metadata["intent"] = intent
+            seq.save(f, force=True)

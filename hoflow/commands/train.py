@@ -16,7 +16,7 @@ EXAMPLES = """examples:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="stage", metavar="{vae,flow}")
+    sub = parser.add_subparsers(dest="stage", metavar="{vae,flow,evaluator}")
     v = sub.add_parser("vae", help="train the Inter-VAE", epilog=EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(v, "vae")
@@ -34,14 +34,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--variant", choices=("mar", "parallel", "pose"), default="mar",
                    help="mar = R4 full model; parallel = R3 (all tokens in one step); "
                    "pose = R1 (pose-space tokens from `hoflow encode --pose`, no VAE)")
+    from hoflow.commands import train_evaluator
+    e = sub.add_parser("evaluator", help="train the text-motion evaluator (hoflow evaluate "
+                       "--evaluator)", epilog=train_evaluator.EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    train_evaluator.configure(e)
 
 
 def run(args: argparse.Namespace) -> int:
     from hoflow.errors import InputError
 
     if args.stage is None:
-        print("usage: hoflow train {vae,flow} ...  (see hoflow train --help)")
+        print("usage: hoflow train {vae,flow,evaluator} ...  (see hoflow train --help)")
         return 2
+    if args.stage == "evaluator":
+        from hoflow.commands.train_evaluator import run as run_evaluator
+        return run_evaluator(args)
     over = parse_overrides(args.set)
     train = train_config(args).validate()   # every option checked before data or models load
     if args.stage == "vae":

@@ -2,7 +2,8 @@
 
 ``tiny`` is for tests (seconds on a CPU), ``small`` trains on a CPU in about an hour and is the
 bundled model, ``paper`` has the paper's sizes (appendix "Auto-regressive flow matching":
-1 AdaLN block, hidden 1024, 16 heads, MLP 4096, dropout 0.2; head 16 blocks x 1792; d = 1024).
+1 AdaLN block, hidden 1024, 16 heads, MLP 4096, dropout 0.2; head 16 blocks x 1792; d = 1024)
+with our additions (``cond_norm``, the presence head), ``paper-exact`` the same without them.
 
 Variants (the paper's Table abl_fm, same code paths):
 
@@ -140,8 +141,23 @@ def _flow_paper() -> FlowConfig:
                       time_embed=256, cond_norm="layernorm", presence_head=True)
 
 
+def _flow_paper_exact() -> FlowConfig:
+    # 'paper' without our additions (line numbers: shared/paper/hoflow-paper.tex): CLIP 512-d
+    # text and 4096-d BPS summed after linear projections, c = W_text e_text + W_bps e_bps
+    # (Eq. cond_embed, l. 222-226; so cond_norm 'none'), d = 1024 (l. 226, 516), one
+    # transformer layer with 16 heads (l. 289), MLP 4096 and dropout 0.2 (l. 516), a head of 16
+    # residual AdaLN blocks of width 1792 (l. 521), BERT-style 80 / 10 / 10 corruption under a
+    # cosine mask schedule (l. 242), text dropped 20 % of the time (l. 247), 18 steps at
+    # guidance 1.5 (l. 292); no hand-presence head (the paper's tokens always hold both
+    # hands, l. 205-210). The paper gives no time-embedding width or ODE solver: SiT's 256 and
+    # our heun x 8 are kept.
+    return dataclasses.replace(_flow_paper(), name="paper-exact", cond_norm="none",
+                               presence_head=False)
+
+
 FLOW_PRESETS: dict[str, Callable[[], FlowConfig]] = {
     "tiny": _flow_tiny, "small": _flow_small, "paper": _flow_paper,
+    "paper-exact": _flow_paper_exact,
 }
 
 

@@ -1,5 +1,11 @@
 """Inter-VAE config: :class:`PointNetConfig`, :class:`VAELossConfig`, :class:`VAEConfig`, and
-the presets ``tiny`` / ``small`` / ``paper`` (:data:`VAE_PRESETS`, :func:`get_vae_config`)."""
+the presets ``tiny`` / ``small`` / ``paper`` / ``paper-exact`` (:data:`VAE_PRESETS`,
+:func:`get_vae_config`).
+
+``paper`` is the paper's sizes with our two measured improvements (the squared translation
+term ``loss.w_trans_l2`` and the ``'full'`` scene frame); ``paper-exact`` is the paper's own
+objective, frame and augmentation (see :func:`_vae_paper_exact` for the line of the paper
+behind each value)."""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ from typing import Any, Callable
 from hoflow.config.strict import apply_overrides, check_positive, from_dict, to_dict
 from hoflow.errors import InputError
 
-
+PAD_LOSSES = ("hold", "mask")
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,14 @@ class VAELossConfig:
     # pass dominates a small model's step on a CPU; neighbouring frames are nearly identical
     # and L_pose / L_trans still cover every frame.
     mesh_frame_stride: int = 1
+    # Frames after a sequence's end (the store pads every sequence to ``frames`` by repeating
+    # its last frame): 'hold' (default) supervises them like any other frame, i.e. the
+    # decoder learns to hold the last pose still, as the paper does (appendix: "padded to 160
+    # frames by repeating the last original frame"); generation decodes all frames, so a tail
+    # that was never supervised would drift. 'mask': padded frames are left out of every term
+    # (the behaviour before this field existed; a checkpoint config without it loads as
+    # 'mask', so a resumed old run keeps its objective).
+    pad_loss: str = "hold"
 
 
 @dataclass(frozen=True)
@@ -81,6 +95,20 @@ class VAEConfig:
     # over time, drowned by the unit reparameterisation noise. 'default': PyTorch's init.
     init: str = "kaiming"
     loss: VAELossConfig = field(default_factory=VAELossConfig)
+    # Ablation switches of the paper's Table abl_vae (defaults: the full model, R4/R5).
+    # object_kinematics=False (R1): no world-frame point block (the PointNet++ sees the
+    # canonical points only) and the object pose enters the object descriptor as axis-angle +
+    # translation instead of 6D + translation. hand_kinematics=False (R1, R2): no points in
+    # the hand's frames (the root-relative and the 16 joint-frame blocks) and no object pose
+    # in the joint frames in the hand descriptor (it keeps the 16 joint 6D rotations and the
+    # hand translation). A removed block is fed as zeros: exactly a network without those
+    # input channels (their first-layer weights get no gradient), same parameter count.
+    # separate_latents=False (R1-R3): one encoder over [frame feature, object descriptor,
+    # hand descriptor] gives one code of 2 x latent_dim per step that both decoders read (its
+    # halves fill the z_o / z_h slots of a token, so tokens keep their layout).
+    object_kinematics: bool = True
+    hand_kinematics: bool = True
+    separate_latents: bool = True
 
     @property
     def frame_dim(self) -> int:
@@ -100,7 +128,11 @@ class VAEConfig:
                              "radius", got=p.sa_radii)
         loss = self.loss
         check_positive(loss, f"{source}: loss", [f.name for f in dataclasses.fields(loss)
-                                                 if f.name != "mesh_frame_stride"], minimum=0)
+                                                 if f.name not in ("mesh_frame_stride",
+                                                                   "pad_loss")], minimum=0)
+        if loss.pad_loss not in PAD_LOSSES:
+            raise InputError(source, "loss.pad_loss", " or ".join(map(repr, PAD_LOSSES)),
+                             got=repr(loss.pad_loss))
         check_positive(loss, f"{source}: loss", ("mesh_frame_stride",))
         n_layers = len(p.sa_npoints)
         if not (len(p.sa_radii) == len(p.sa_nsamples) == len(p.sa_mlps) == n_layers):
@@ -126,7 +158,14 @@ class VAEConfig:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "checkpoint config") -> "VAEConfig":
-        """Inverse of :meth:`to_dict` (missing keys take defaults; unknown keys are errors)."""
+        """Inverse of :meth:`to_dict` (missing keys take defaults; unknown keys are errors),
+        except ``loss.pad_loss``: a config written before it existed trained with padded
+        frames masked out, so a missing ``pad_loss`` reads as 'mask' (resuming or fine-tuning
+        an old run keeps its objective)."""
+        if isinstance(data, dict):
+            loss = data.get("loss", {})
+            if isinstance(loss, dict) and "pad_loss" not in loss:
+                data = {**data, "loss": {**loss, "pad_loss": "mask"}}
         return from_dict(cls, data, source).validate(source)
 
 
@@ -158,8 +197,29 @@ def _vae_paper() -> VAEConfig:
     return VAEConfig(name="paper")
 
 
+def _vae_paper_exact() -> VAEConfig:
+    # The paper's sizes, objective, scene frame and augmentation, nothing of ours added
+    # (line numbers: shared/paper/hoflow-paper.tex):
+    # * sizes as 'paper': 1024 points (l. 162), 768-d frame feature, 256-d branch features,
+    #   latents N/4 x 32 (l. 181), hidden 512 and two stride-2 stages (l. 289, 512);
+    # * objective: "l1 losses for all reconstruction terms and beta = 1e-4" (l. 190-192), so
+    #   no squared translation term (w_trans_l2 = 0) and L_mesh on every frame;
+    # * frame: "object motions relative to the initial frame" (l. 54, 99, 501) with "random
+    #   global 3D rotations to the whole manipulation sequence" (l. 292): the frame-0 object
+    #   translation is removed and the world axes kept ('translation'), the only reading in
+    #   which that augmentation does anything; `hoflow train vae` then applies uniform SO(3)
+    #   rotations (--augment so3, its default);
+    # * padding: "padded to 160 frames by repeating the last original frame" (l. 526), the
+    #   padded frames supervised (pad_loss 'hold').
+    # Not in the paper, kept as in 'paper': the He / zero-residual init (`init`), the PointNet++
+    # SA widths, the KL normalisation (a mean per latent element).
+    return VAEConfig(name="paper-exact", object_relative="translation",
+                     loss=VAELossConfig(w_trans_l2=0.0, mesh_frame_stride=1, pad_loss="hold"))
+
+
 VAE_PRESETS: dict[str, Callable[[], VAEConfig]] = {
     "tiny": _vae_tiny, "small": _vae_small, "paper": _vae_paper,
+    "paper-exact": _vae_paper_exact,
 }
 
 

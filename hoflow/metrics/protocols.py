@@ -1,6 +1,10 @@
 """The two named evaluation protocols. The sources disagree (see
 ``shared/reference/metrics.md``); each protocol fixes every choice, by name.
 
+(The text-motion metrics of ``hoflow evaluate --evaluator`` -- R-precision, FID, MM-Dist,
+Diversity, MultiModality, action accuracy -- have their own definition table, with units, in
+:mod:`hoflow.evaluator.metrics`: they measure whether motion follows its prompt, not contact.)
+
 ``exact`` (the default; geometrically correct) vs ``latenthoi`` (reproduces the LatentHOI
 evaluation code so numbers can sit next to published ones):
 

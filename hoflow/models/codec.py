@@ -7,6 +7,15 @@ without one of the hands repeats the other's code (the paper's single-hand pre-t
 duplicates right into left). Decoding mirrors the left hand back and re-anchors its
 translation on the RIGHT slot's object trajectory, so both hands hold the same object.
 
+Which hands to decode: a tuple ``hands`` for every sample (a model of fixed hands, e.g.
+``("right",)`` for right-only data: exactly the decoding of earlier versions), or a per-sample
+``presence`` (B, 2) bool [right, left] (a model that predicts its hands, trained on mixed
+data, where an absent hand's slot holds the neutral code). With per-sample presence the object
+trajectory comes from the RIGHT slot when the right hand is present, else from the LEFT slot
+mirrored back (``M T M``); a left hand re-anchors on whichever trajectory is used. A hands
+tuple without "right" decodes the same way (presence (False, True)): the object then comes
+from the left slot, which holds the left hand's own (mirrored) object code.
+
 * **latent** (Inter-VAE, the paper's model): token = ``[z_o^r ‖ z_h^r ‖ z_o^l ‖ z_h^l]``
   (4 Z numbers, z = μ of the VAE's encoders). :func:`encode_latents` encodes one right-hand
   batch (a left hand arrives mirrored), :func:`join_hands` packs both hands' codes into
@@ -17,10 +26,13 @@ translation on the RIGHT slot's object trajectory, so both hands hold the same o
 
 Everything is in the VAE's scene frame (``object_relative='full'``: the object's frame-0 pose
 is the identity; 'translation': its frame-0 translation at the origin, world axes kept; the
-pose codec always uses 'translation'). Reflecting across x = 0 of that frame is right in both:
+pose codec takes the frame as ``pose_targets(frame=)``, the VAE's by default in
+:func:`hoflow.training.pose_tokens.encode_pose_store`). Reflecting across x = 0 of that frame is right in both:
 a mirrored sequence's scene frame is the mirror image of the original's. Decoded motion is a
 dict ``{"object_pose": (B,N,4,4), side: {global_orient (B,N,3), hand_pose (B,N,45),
-transl (B,N,3)}}`` with N = 4 L frames (metres, radians, MANO convention of the hand model).
+transl (B,N,3)}}`` with N = 4 L frames (metres, radians, MANO convention of the hand model);
+decoded with ``presence`` it also holds ``"presence"`` (B, 2) bool, and a side's entry (there
+when any sample has that hand) is meaningful only in the rows where the side is present.
 """
 
 from __future__ import annotations
@@ -31,20 +43,22 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hoflow.hands.mirror import mirror_hand_params
-from hoflow.models.features import (HAND_TARGET_DIM, OBJECT_DIM, hand_target, object_descriptor,
-                                    params_from_targets)
+from hoflow.hands.mirror import mirror_hand_params, mirror_object_pose
+from hoflow.models.features import (HAND_TARGET_DIM, OBJECT_DIM, params_from_targets,
+                                    scene_targets)
 from hoflow.models.vae.temporal import FRAMES_PER_LATENT
 from hoflow.rotations import make_rigid
 
-__all__ = ["FRAMES_PER_TOKEN", "FRAME_DIM", "encode_latents", "join_hands", "decode_tokens",
-           "pose_targets", "pose_tokens_from_frames", "decode_pose_tokens", "decode_motion"]
+__all__ = ["FRAMES_PER_TOKEN", "FRAME_DIM", "SIDES", "encode_latents", "join_hands",
+           "hand_slots", "decode_tokens", "pose_targets", "pose_tokens_from_frames",
+           "decode_pose_tokens", "decode_motion"]
 
 # Pose tokens use the latent grid, so a pose model and a latent model of one store have the
 # same number of tokens.
 FRAMES_PER_TOKEN = FRAMES_PER_LATENT                  # 4
 FRAME_DIM = OBJECT_DIM + HAND_TARGET_DIM             # 108 per hand and frame (pose codec)
 MOTION_KEYS = ("global_orient", "hand_pose", "transl")
+SIDES = ("right", "left")                            # the order of the slots and presence
 
 
 # =============================================================================================
@@ -66,6 +80,66 @@ def _motion(right: dict[str, Tensor], left: Callable[[], dict[str, Tensor]],
         out["left"] = {"global_orient": go, "hand_pose": hp,
                        "transl": rel + right["object_pose"][..., :3, 3]}
     return out
+
+
+def _motion_presence(right: Callable[[], dict[str, Tensor]],
+                     left: Callable[[], dict[str, Tensor]], presence: Tensor) -> dict:
+    """Decoded motion with a per-sample hand set (module docstring); ``right`` / ``left``
+    are thunks giving each slot's :func:`params_from_targets` output (each called at most
+    once, only when some sample needs that slot)."""
+    presence = torch.as_tensor(presence, dtype=torch.bool)
+    if presence.ndim != 2 or presence.shape[1] != 2:
+        raise ValueError(f"presence: expected (B, 2) bool [right, left], got "
+                         f"{tuple(presence.shape)}")
+    has_r, has_l = presence[:, 0], presence[:, 1]
+    rt = right() if bool(has_r.any()) else None
+    lt = left() if bool(has_l.any() or (~has_r).any()) else None
+    if lt is not None:
+        obj_l = mirror_object_pose(lt["object_pose"])        # the left slot is mirrored
+    if rt is None:
+        obj = obj_l
+    elif lt is None:
+        obj = rt["object_pose"]
+    else:
+        obj = torch.where(has_r.to(obj_l.device)[:, None, None, None], rt["object_pose"],
+                          obj_l)
+    out: dict = {"object_pose": obj, "presence": presence}
+    if rt is not None:
+        out["right"] = {k: rt[k] for k in MOTION_KEYS}
+    if bool(has_l.any()):
+        go, hp, rel = mirror_hand_params(lt["global_orient"], lt["hand_pose"], lt["transl_rel"])
+        out["left"] = {"global_orient": go, "hand_pose": hp, "transl": rel + obj[..., :3, 3]}
+    return out
+
+
+def _decode(right: dict[str, Tensor] | Callable, left: Callable, hands, presence, B: int
+            ) -> dict:
+    """The one dispatch of both codecs: a fixed ``hands`` tuple with the right hand (today's
+    path, bit for bit), else per-sample ``presence`` (a tuple without "right" = presence
+    (False, True) in every row)."""
+    if presence is None and "right" in hands:
+        return _motion(right() if callable(right) else right, left, hands)
+    if presence is None:
+        presence = torch.tensor([[False, "left" in hands]]).expand(B, 2)
+    return _motion_presence(right if callable(right) else (lambda: right), left, presence)
+
+
+def hand_slots(token_dim: int, pose: bool = False) -> np.ndarray:
+    """(2, D) bool: which token channels belong to the [right, left] slot.
+
+    Latent tokens ``[z_o^r ‖ z_h^r ‖ z_o^l ‖ z_h^l]``: the first half is the right slot;
+    pose tokens: 4 frames x [right ‖ left] x :data:`FRAME_DIM`, interleaved per frame."""
+    if pose:
+        if token_dim != FRAMES_PER_TOKEN * 2 * FRAME_DIM:
+            raise ValueError(f"pose tokens have {FRAMES_PER_TOKEN * 2 * FRAME_DIM} channels, "
+                             f"got {token_dim}")
+        side = np.broadcast_to(np.arange(2)[None, :, None], (FRAMES_PER_TOKEN, 2, FRAME_DIM))
+        side = side.reshape(-1)
+    else:
+        if token_dim % 2:
+            raise ValueError(f"latent tokens have an even channel count, got {token_dim}")
+        side = np.repeat(np.arange(2), token_dim // 2)
+    return np.stack([side == 0, side == 1])
 
 
 def join_hands(right: np.ndarray, left: np.ndarray, has_right: np.ndarray,
@@ -96,21 +170,26 @@ def encode_latents(vae, batch: dict) -> Tensor:
 
 
 @torch.no_grad()
-def decode_tokens(vae, tokens: Tensor, hands: tuple[str, ...] = ("right",)) -> dict:
-    """Latent tokens (B, L, 4 Z) -> decoded motion of ``hands`` (module docstring), N = 4 L.
+def decode_tokens(vae, tokens: Tensor, hands: tuple[str, ...] = ("right",),
+                  presence: Tensor | None = None) -> dict:
+    """Latent tokens (B, L, 4 Z) -> decoded motion (module docstring), N = 4 L, of ``hands``
+    in every sample, or of each sample's own hand set ``presence`` (B, 2) bool [right, left].
 
-    The object decoder reconstructs the object trajectory from z_o^r; the hand decoder the
-    right hand from [z_h^r, z_o^r]; the left hand is decoded from its own slots as a
-    mirrored right hand and reflected back (paper Algorithm 1)."""
+    The object decoder reconstructs the object trajectory from z_o^r (from z_o^l, mirrored
+    back, for a sample without the right hand); the hand decoder the right hand from
+    [z_h^r, z_o^r]; the left hand is decoded from its own slots as a mirrored right hand and
+    reflected back (paper Algorithm 1)."""
     Z = vae.cfg.latent_dim
     z_or, z_hr, z_ol, z_hl = tokens.float().split(Z, dim=-1)
-    dec = vae.decode(z_or, z_hr)
-    right = params_from_targets(dec["object"], dec["hand"])
+
+    def right() -> dict[str, Tensor]:
+        dec = vae.decode(z_or, z_hr)
+        return params_from_targets(dec["object"], dec["hand"])
 
     def left() -> dict[str, Tensor]:
         dl = vae.decode(z_ol, z_hl)
         return params_from_targets(dl["object"], dl["hand"])
-    return _motion(right, left, hands)
+    return _decode(right, left, hands, presence, tokens.shape[0])
 
 
 # =============================================================================================
@@ -118,16 +197,18 @@ def decode_tokens(vae, tokens: Tensor, hands: tuple[str, ...] = ("right",)) -> d
 # =============================================================================================
 
 
-def pose_targets(batch: dict) -> Tensor:
+def pose_targets(batch: dict, frame: str = "translation",
+                 rest_wrist: Tensor | None = None) -> Tensor:
     """A right-hand batch (HandItems format) -> (B, N, 108) scene-frame pose targets
-    ([object target 9 ‖ hand target 99], frame-0 object translation at the origin)."""
-    pose = make_rigid(batch["object_rot"], batch["object_transl"])
-    shift = pose[:, :1, :3, 3]                                         # frame-0 translation
-    pose = pose.clone()
-    pose[..., :3, 3] -= shift
-    transl_rel = batch["right_transl"] - shift - pose[..., :3, 3]
-    return torch.cat([object_descriptor(pose), hand_target(batch["right_global_orient"],
-                      batch["right_hand_pose"], transl_rel)], dim=-1)
+    ([object target 9 ‖ hand target 99]) in the VAE's scene frame ``frame``
+    (``VAEConfig.object_relative``: 'translation' = frame-0 object translation at the origin,
+    'full' = frame-0 object pose the identity, which needs ``rest_wrist`` (B,3), the hand
+    model's J0 for the batch's betas: :func:`hoflow.models.features.rest_wrist_of`). The
+    frame code is Inter-VAE's own (:func:`hoflow.models.features.scene_targets`)."""
+    obj, hand = scene_targets(make_rigid(batch["object_rot"], batch["object_transl"]),
+                              batch["right_global_orient"], batch["right_hand_pose"],
+                              batch["right_transl"], frame, rest_wrist)
+    return torch.cat([obj, hand], dim=-1)
 
 
 def pose_tokens_from_frames(frames: np.ndarray) -> np.ndarray:
@@ -137,18 +218,21 @@ def pose_tokens_from_frames(frames: np.ndarray) -> np.ndarray:
     return frames.reshape(n, N // FRAMES_PER_TOKEN, FRAMES_PER_TOKEN * 2 * FRAME_DIM)
 
 
-def decode_pose_tokens(tokens: Tensor, hands: tuple[str, ...] = ("right",)) -> dict:
-    """Pose tokens (B, L, 864) -> decoded motion of ``hands`` (as :func:`decode_tokens`)."""
+def decode_pose_tokens(tokens: Tensor, hands: tuple[str, ...] = ("right",),
+                       presence: Tensor | None = None) -> dict:
+    """Pose tokens (B, L, 864) -> decoded motion of ``hands`` or per-sample ``presence`` (as
+    :func:`decode_tokens`)."""
     B, L, _ = tokens.shape
     fr = tokens.float().reshape(B, L * FRAMES_PER_TOKEN, 2, FRAME_DIM)
-    right = params_from_targets(fr[:, :, 0, :OBJECT_DIM], fr[:, :, 0, OBJECT_DIM:])
-    return _motion(right, lambda: params_from_targets(fr[:, :, 1, :OBJECT_DIM],
-                                                      fr[:, :, 1, OBJECT_DIM:]), hands)
+    return _decode(lambda: params_from_targets(fr[:, :, 0, :OBJECT_DIM], fr[:, :, 0, OBJECT_DIM:]),
+                   lambda: params_from_targets(fr[:, :, 1, :OBJECT_DIM], fr[:, :, 1, OBJECT_DIM:]),
+                   hands, presence, B)
 
 
-def decode_motion(tokens: Tensor, vae=None, hands: tuple[str, ...] = ("right",)) -> dict:
+def decode_motion(tokens: Tensor, vae=None, hands: tuple[str, ...] = ("right",),
+                  presence: Tensor | None = None) -> dict:
     """Either codec by what the generator has: latent tokens through ``vae``, or pose tokens
-    when ``vae`` is None (an R1 checkpoint)."""
+    when ``vae`` is None (an R1 checkpoint); ``hands`` / ``presence`` as :func:`decode_tokens`."""
     if vae is None:
-        return decode_pose_tokens(tokens, hands)
-    return decode_tokens(vae, tokens, hands)
+        return decode_pose_tokens(tokens, hands, presence)
+    return decode_tokens(vae, tokens, hands, presence)

@@ -27,6 +27,10 @@ Blocks
 * hand descriptor (246): 16 joint 6D (96) | transl_rel (3) | root-relative object
   translation ``t_o - J_0`` (3) | per joint ``T_i^{-1} T_o``: 6D rotation + translation (16 x 9).
 * hand target (99): 16 joint 6D (96) | transl_rel (3).
+
+The ablations of the paper's Table abl_vae zero some of these blocks on the encoders' side
+(:func:`encoder_inputs`); :func:`scene_targets` gives the targets in a scene frame without a
+hand-model pass (R1's pose tokens use it, so they share the VAE's frame code).
 """
 
 from __future__ import annotations
@@ -67,6 +71,12 @@ def hand_local_transl(joint: int) -> slice:
     return slice(start, start + 3)
 
 
+# point descriptor (57) blocks: canonical p | world p_w | root-relative p_w - J_0 | joint frames
+POINT_CANONICAL = slice(0, 3)
+POINT_WORLD = slice(3, 6)
+POINT_ROOT_REL = slice(6, 9)
+POINT_JOINTS = slice(9, POINT_DIM)
+
 # The translation channels of each block (metres; the VAE rescales exactly these)
 OBJECT_TRANSL_CHANNELS = (OBJECT_TRANSL,)
 HAND_TRANSL_CHANNELS = (HAND_TRANSL_REL, HAND_ROOT_REL) + tuple(
@@ -89,6 +99,40 @@ def scene_transform(object_pose: Tensor, mode: str = "translation") -> Tensor:
         eye = torch.eye(3, dtype=first.dtype, device=first.device).expand(first.shape[0], 3, 3)
         return make_rigid(eye, -first[:, :3, 3])
     raise ValueError(f"scene mode: expected 'translation' or 'full', got {mode!r}")
+
+
+def scene_hand_params(A: Tensor, object_pose: Tensor, global_orient: Tensor, transl: Tensor,
+                      rest_wrist: Tensor | None, mode: str) -> tuple[Tensor, Tensor, Tensor]:
+    """Object pose and MANO root parameters moved into the scene frame ``A`` (of ``mode``).
+
+    Args: A (B,4,4) from :func:`scene_transform`; object_pose (B,N,4,4); global_orient,
+    transl (B,N,3); rest_wrist (B,3) J0 for the sequence's betas (unused, may be None, for
+    'translation', where rotations are unchanged).
+    Returns (object_pose (B,N,4,4), global_orient (B,N,3), transl_rel (B,N,3) = hand
+    translation minus object translation), all in the scene frame."""
+    pose = A[:, None] @ object_pose
+    if mode == "translation":   # rotation unchanged: skip the axis-angle round trip
+        go, tr = global_orient, transl + A[:, None, :3, 3]
+    else:
+        go, tr = transform_hand_params(A, global_orient, transl, rest_wrist)
+    return pose, go, tr - pose[..., :3, 3]
+
+
+def scene_targets(object_pose: Tensor, global_orient: Tensor, hand_pose: Tensor,
+                  transl: Tensor, mode: str, rest_wrist: Tensor | None = None
+                  ) -> tuple[Tensor, Tensor]:
+    """The decoders' targets in the scene frame of ``mode``, without running a hand model.
+
+    Args: object_pose (B,N,4,4) world-from-object; global_orient (B,N,3), hand_pose (B,N,45),
+    transl (B,N,3) MANO parameters; rest_wrist (B,3) J0 (needed for 'full').
+    Returns (object target (B,N,9), hand target (B,N,99)), equal to ``features.object`` and
+    ``features.hand_target`` of :func:`compute_features` with the same ``mode``."""
+    if mode == "full" and rest_wrist is None:
+        raise ValueError("scene_targets: mode 'full' needs rest_wrist (the hand's J0)")
+    A = scene_transform(object_pose, mode)
+    pose, go, transl_rel = scene_hand_params(A, object_pose, global_orient, transl, rest_wrist,
+                                             mode)
+    return object_descriptor(pose), hand_target(go, hand_pose, transl_rel)
 
 
 def transform_hand_params(A: Tensor, global_orient: Tensor, transl: Tensor,
@@ -258,17 +302,13 @@ def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tens
     """
     B, N = object_pose.shape[:2]
     A = scene_transform(object_pose, mode)
-    pose = A[:, None] @ object_pose
     flat_betas = None if betas is None else betas[:, None].expand(B, N, -1).reshape(B * N, -1)
     out = hand_model(global_orient.reshape(B * N, 3), hand_pose.reshape(B * N, 45),
                      transl.reshape(B * N, 3), flat_betas)
     rest_wrist = (out.joints[:, 0] - transl.reshape(B * N, 3)).reshape(B, N, 3)[:, 0]
     joints_T = A[:, None, None] @ out.joint_transforms.reshape(B, N, NUM_JOINTS, 4, 4)
-    if mode == "translation":   # rotation unchanged: skip the axis-angle round trip
-        go, tr = global_orient, transl + A[:, None, :3, 3]
-    else:
-        go, tr = transform_hand_params(A, global_orient, transl, rest_wrist)
-    transl_rel = tr - pose[..., :3, 3]
+    pose, go, transl_rel = scene_hand_params(A, object_pose, global_orient, transl, rest_wrist,
+                                             mode)
     V = out.vertices.shape[1]
     verts = out.vertices.reshape(B, N, V, 3) @ A[:, None, :3, :3].transpose(-1, -2)
     verts_rel = verts + (A[:, None, None, :3, 3] - pose[:, :, None, :3, 3])
@@ -280,3 +320,47 @@ def compute_features(hand_model: HandModel, object_pose: Tensor, canonical: Tens
         hand_target=hand_target(go, hand_pose, transl_rel),
         object_pose=pose, global_orient=go, transl_rel=transl_rel, scene=A,
         rest_wrist=rest_wrist, vertices_rel=verts_rel)
+
+
+def rest_wrist_of(hand_model: HandModel, betas: Tensor | None, batch: int,
+                  like: Tensor) -> Tensor:
+    """(B,3) rest wrist J0 of ``hand_model`` for ``betas`` (B,10) or zero betas (None): the
+    point MANO rotates the hand about (``joints[:, 0] - transl`` of any forward pass)."""
+    zeros = like.new_zeros(batch, 3)
+    joints, _ = hand_model.kinematics(zeros, like.new_zeros(batch, 45), zeros, betas)
+    return joints[:, 0]
+
+
+def encoder_inputs(feats: InteractionFeatures, object_kinematics: bool = True,
+                   hand_kinematics: bool = True) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The encoders' inputs with the ablations of the paper's Table abl_vae applied.
+
+    Returns (point maps (B,N,57,3), point offsets (B,N,57), object descriptor (B,N,9), hand
+    descriptor (B,N,246)); with both switches on, exactly ``feats``' own tensors. A removed
+    block is zero (for the points: its rows of M and c, so x = M p + c is 0 there):
+
+    * ``object_kinematics=False``: no world-frame points (:data:`POINT_WORLD`); the object
+      descriptor holds the axis-angle rotation (channels 0:3, 3:6 zero) and the translation
+      instead of the 6D rotation.
+    * ``hand_kinematics=False``: no root-relative and joint-frame points
+      (:data:`POINT_ROOT_REL`, :data:`POINT_JOINTS`); the hand descriptor keeps its first 99
+      channels (joint 6D rotations, hand translation) and zeros the object pose relative to
+      the root and to each joint.
+
+    The targets (``feats.object``, ``feats.hand_target``) are never changed."""
+    M, c, obj, hand = feats.point_maps, feats.point_offsets, feats.object, feats.hand
+    if object_kinematics and hand_kinematics:
+        return M, c, obj, hand
+    drop = ([] if object_kinematics else [POINT_WORLD]) + (
+        [] if hand_kinematics else [POINT_ROOT_REL, POINT_JOINTS])
+    keep = torch.ones(POINT_DIM, dtype=M.dtype, device=M.device)
+    for sl in drop:
+        keep[sl] = 0
+    M, c = M * keep[:, None], c * keep
+    if not object_kinematics:
+        aa = matrix_to_axis_angle(feats.object_pose[..., :3, :3])
+        obj = torch.cat([aa, torch.zeros_like(aa), obj[..., OBJECT_TRANSL]], dim=-1)
+    if not hand_kinematics:
+        hand = torch.cat([hand[..., :HAND_TARGET_DIM],
+                          torch.zeros_like(hand[..., HAND_TARGET_DIM:])], dim=-1)
+    return M, c, obj, hand

@@ -16,6 +16,14 @@ raw output), and return :class:`hoflow.data.sequence.Sequence` objects in the VA
 older 'translation' checkpoints: frame-0 object translation at the origin, the data's world
 axes). Each sequence's ``metadata["refine"]`` records the refinement settings and its energy
 summary, or is ``False`` for raw output.
+
+Which hands a sample has (``metadata["hand_presence"]``: ``{"right": p_r, "left": p_l,
+"source": ...}``): a checkpoint trained on one hand set ("fixed", e.g. the right-only bundled
+model) decodes its ``hands`` for every sample (source "fixed", p = 1 / 0); one trained on mixed
+hand sets ("predicted") decodes, per request, the sides whose presence head says
+sigmoid(logit) > 0.5 for the prompt's real text and the object (at least one: the likelier
+side), p = those probabilities (source "predicted"); ``hands=`` ("right" | "left" | "both" |
+a tuple of sides; None / "auto": the model decides) overrides both (source "user").
 """
 
 from __future__ import annotations
@@ -34,7 +42,7 @@ from hoflow.data.sequence import HandParams, ObjectInfo, Sequence
 from hoflow.data.user_mesh import prepare_object
 from hoflow.errors import InputError
 from hoflow.geometry.bps import bps_encode
-from hoflow.models.codec import decode_motion
+from hoflow.models.codec import SIDES, decode_motion
 from hoflow.models.flow.conditioning import get_text_encoder
 from hoflow.models.flow.mar import FlowModel
 from hoflow.models.vae import build_vae
@@ -43,6 +51,21 @@ from hoflow.utils.checks import check_sampling
 from hoflow.utils.device import resolve_device
 
 BUNDLED = {"small": "hoflow-small.pt"}
+HAND_CHOICES = {"right": ("right",), "left": ("left",), "both": SIDES, "auto": None}
+
+
+def hands_option(hands) -> tuple[str, ...] | None:
+    """The ``hands=`` option as sides in slot order, or None for "the model decides":
+    None / "auto" -> None; "right" / "left" / "both"; or an iterable of "right" / "left"."""
+    if hands is None or isinstance(hands, str):
+        if hands is None or hands in HAND_CHOICES:
+            return HAND_CHOICES.get(hands or "auto")
+        raise InputError("--hands", None, " | ".join(HAND_CHOICES), got=repr(hands))
+    sides = set(hands)
+    if not sides or not sides <= set(SIDES) or not all(isinstance(h, str) for h in hands):
+        raise InputError("hands", None, "a non-empty set of 'right' / 'left' (or 'both', "
+                         "'auto')", got=repr(hands))
+    return tuple(s for s in SIDES if s in sides)
 
 
 def bundled_checkpoint(name: str = "small") -> Path:
@@ -77,6 +100,8 @@ class Pipeline:
         self.std = torch.tensor(checkpoint.token_std, dtype=torch.float32, device=device)
         self.fps = checkpoint.fps
         self.hands = tuple(checkpoint.hands)
+        # 'fixed': every sample has self.hands; 'predicted': the presence head picks per request
+        self.hand_presence = checkpoint.hand_presence
         self.hand_kind = checkpoint.hand
         self.source = source
         self.mano_dir = mano_dir
@@ -138,7 +163,7 @@ class Pipeline:
     def generate_many(self, requests: list[tuple[str, object]], num_samples: int = 1,
                       seed: int = 0, iterations: int | None = None, cfg: float | None = None,
                       solver: str | None = None, steps: int | None = None,
-                      frames: int | None = None, hands: tuple[str, ...] | None = None,
+                      frames: int | None = None, hands: tuple[str, ...] | str | None = None,
                       bf16: bool = False, progress=None, max_batch: int = 64,
                       refine=True) -> list[list[Sequence]]:
         """Many (prompt, mesh) requests x K samples, batched.
@@ -153,9 +178,18 @@ class Pipeline:
         :class:`~hoflow.config.RefineConfig`); a RefineConfig (or a dict of its settings) sets
         it up; False returns the decoder's raw output (``metadata["refine"] = False``),
         bit-identical to hoflow before refinement existed for the same seed and settings.
+
+        ``hands``: None / "auto" (default): the checkpoint's fixed hands, or for a model that
+        predicts them each request's predicted set; "right" | "left" | "both" or a tuple of
+        sides: those for every sample (sides the checkpoint cannot generate are refused).
+        Recorded in ``metadata["hand_presence"]`` (module docstring).
         """
         cfg_refine = refine_config(refine)
         check_sampling(num_samples, seed, iterations, steps, cfg, frames)
+        hands = hands_option(hands)
+        if hands is not None and not set(hands) <= set(self.hands):
+            raise InputError("--hands", None, "sides this checkpoint generates ("
+                             + ", ".join(self.hands) + ")", got=", ".join(hands))
         if cfg_refine is not None:
             self.refine_hands(hands)   # a broken MANO file fails before sampling
         results = self._sample_raw(requests, num_samples, seed, iterations, cfg, solver, steps,
@@ -204,6 +238,18 @@ class Pipeline:
         return out
 
     @torch.no_grad()
+    def predict_hands(self, requests: list[tuple[str, object]], hands=None) -> list[dict]:
+        """The hand set :meth:`generate_many` gives each (prompt, mesh) request, without
+        sampling: per request ``{"right": p_r, "left": p_l, "source": ..., "hands": (sides)}``
+        (the ``metadata["hand_presence"]`` of its samples plus the decoded sides)."""
+        hands = hands_option(hands)
+        objs = [self.prepare_object(m) for _, m in requests]
+        e_text = get_text_encoder(self.cfg.text_encoder).encode([t for t, _ in requests])
+        e_bps = torch.from_numpy(bps_encode(np.stack([o.points for o in objs])))
+        probs, sets, source = self._hand_sets(e_text, e_bps, hands)
+        return [{**p, "source": source, "hands": tuple(h)} for p, h in zip(probs, sets)]
+
+    @torch.no_grad()
     def _sample_raw(self, requests, num_samples, seed, iterations, cfg, solver, steps, frames,
                     hands, bf16, progress, max_batch) -> list[list[Sequence]]:
         """:meth:`generate_many` without refinement (the settings checked already)."""
@@ -241,14 +287,19 @@ class Pipeline:
             head_rows += out.head_rows
             done_chunks[0] += 1
         tokens = torch.cat(parts) * self.std + self.mean
+        probs, sets, source = self._hand_sets(e_text, e_bps, hands)
         # pose tokens (R1) decode without the VAE even when the run kept one (``--vae`` given)
-        dec = decode_motion(tokens, None if c.variant == "pose" else self.vae,
-                            tuple(hands or self.hands))
+        vae = None if c.variant == "pose" else self.vae
+        if self.hand_presence == "predicted":
+            pres = torch.tensor([[s in sets[r] for s in SIDES] for r, _ in rows])
+            dec = decode_motion(tokens, vae, presence=pres.to(tokens.device))
+        else:   # fixed hands: the decoding of earlier versions, bit for bit
+            dec = decode_motion(tokens, vae, tuple(hands or self.hands))
         results: list[list[Sequence]] = [[] for _ in requests]
         for i, (r, k) in enumerate(rows):
             hp = {}
-            for side in ("right", "left"):
-                if side in dec:
+            for side in SIDES:
+                if side in dec and side in sets[r]:
                     d = dec[side]
                     hp[side] = HandParams(d["global_orient"][i].cpu().numpy(),
                                           d["hand_pose"][i].cpu().numpy(),
@@ -263,9 +314,29 @@ class Pipeline:
                                       "cfg": c.cfg if cfg is None else cfg,
                                       "solver": solver or c.solver,
                                       "steps": steps or c.ode_steps},
+                          "hand_presence": {**probs[r], "source": source},
                           "refine": False}))
         self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), head_rows)
         return results
+
+    def _hand_sets(self, e_text, e_bps, hands) -> tuple[list[dict], list[tuple], str]:
+        """Per request: {side: probability} (the presence head's sigmoid, or 1 / 0 for fixed
+        hands), the sides to decode, and the decision's source ('user' | 'predicted' |
+        'fixed'), for e_text (R, T), e_bps (R, bps_dim) and the normalised ``hands``."""
+        R = e_text.shape[0]
+        if self.hand_presence == "predicted":
+            p = torch.sigmoid(self.flow.hand_presence(e_text.to(self.device),
+                                                      e_bps.to(self.device))).float().cpu()
+            probs = [{s: round(float(p[r, j]), 4) for j, s in enumerate(SIDES)}
+                     for r in range(R)]
+            auto = [tuple(s for j, s in enumerate(SIDES) if p[r, j] > 0.5)
+                    or (SIDES[int(p[r].argmax())],) for r in range(R)]
+        else:
+            probs = [{s: float(s in self.hands) for s in SIDES}] * R
+            auto = [self.hands] * R
+        if hands is not None:
+            return probs, [hands] * R, "user"
+        return probs, auto, "predicted" if self.hand_presence == "predicted" else "fixed"
 
 
 def _tokens_for(frames: int, max_tokens: int) -> int:

@@ -160,7 +160,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
                   scale: float | None = None, names: list[str] | None = None,
                   keys: list[str] | None = None, force: bool = False, metrics: bool = True,
                   view: bool = True, hand: str = "builtin", mano_dir: str | None = None,
-                  progress: bool | None = None, refine=True) -> GenerationRun:
+                  progress: bool | None = None, refine=True, hands=None) -> GenerationRun:
     """Generate ``num_samples`` motions per request with ``pipe`` and write them into ``out``.
 
     Args:
@@ -183,6 +183,9 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
         refine: True (default: :class:`~hoflow.config.RefineConfig` defaults), a RefineConfig
             or a dict of its settings: refine the samples (:meth:`Pipeline.refine`) and write
             the refined ones; False: write the raw model output.
+        hands: which hands each sample has: None / "auto" (the model decides: the
+            checkpoint's fixed hands or its per-prompt prediction), "right", "left", "both"
+            (see :meth:`~hoflow.pipeline.Pipeline.generate_many`).
 
     Nothing is written (and ``out`` not created) unless every output can be; a folder this call
     created is removed again if it fails before writing.
@@ -196,7 +199,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
                                              for (t, m), o in zip(requests, objs)])
         paths = output_paths(out, stems, num_samples, metrics=metrics, view=view, force=force)
     with stage("loading the hand model"):
-        hands = _load_hands(pipe.hands, hand, mano_dir) if metrics or view else {}
+        models = _load_hands(pipe.hands, hand, mano_dir) if metrics or view else {}
         if rcfg is not None:
             pipe.refine_hands()   # the refinement's own hand models (the checkpoint's kind)
     existed = nearest_existing(out)
@@ -206,7 +209,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
             raw = _sample(pipe, [(t, o) for (t, _), o in zip(requests, objs)], progress,
                           num_samples=num_samples, seed=seed, iterations=steps, cfg=cfg,
                           solver=solver, steps=ode_steps, frames=frames, bf16=bf16,
-                          refine=False)
+                          refine=False, hands=hands)
         run = GenerationRun([], time.perf_counter() - t0)
         seqs = raw
         if rcfg is not None:
@@ -227,7 +230,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
         remove_empty_dirs(out, existed)  # only empty folders: undoes a failure before writing
     if metrics:
         with stage("computing metrics"):
-            run.metrics = _metrics(run.files, hands, hand, mano_dir,
+            run.metrics = _metrics(run.files, models, hand, mano_dir,
                                    raw=[s for row in raw for s in row] if run.refined else None,
                                    refine_seconds=run.refine_seconds)
         with stage("writing metrics.json"):

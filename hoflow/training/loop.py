@@ -84,7 +84,8 @@ class Trainer:
                  init: str | Path | None = None, resume: bool | RunCheckpoint = False,
                  force: bool = False,
                  augment: Callable | None = None, progress: bool = True,
-                 fetch: Callable | None = None, extra: dict | None = None):
+                 fetch: Callable | None = None, extra: dict | None = None,
+                 init_new: tuple[str, ...] = ()):
         self.cfg, self.kind, self.model_config = cfg.validate(), kind, model_config
         self.out_dir = Path(out_dir)
         # ``resume``: a checkpoint already checked by check_run_folder (the train_*
@@ -109,6 +110,11 @@ class Trainer:
         if init is not None:
             ck = RunCheckpoint.from_file(init, map_location=self.device)
             missing, unexpected = self.model.load_state_dict(ck.model, strict=False)
+            # ``init_new``: parameter-name prefixes of parts the init checkpoint may lack (a
+            # head the pre-training model did not have, e.g. the hand-presence head when a
+            # right-only GraspXL run initialises a mixed-hands fine-tune): kept as built
+            missing = [k for k in missing if not k.startswith(tuple(init_new))] \
+                if init_new else missing
             if missing or unexpected:
                 raise InputError(init, "model", "weights matching this model's architecture",
                                  got=f"{len(missing)} missing / {len(unexpected)} unexpected keys")

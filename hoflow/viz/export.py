@@ -9,7 +9,9 @@ glTF (:func:`export_glb`), for Blender and other tools:
   (unit quaternion x,y,z,w; sign-continuous for slerp) = the world-from-object pose per frame;
 * node ``<side>_hand``: the hand mesh at frame 0 with N-1 morph targets (frame k - frame 0,
   k = 1..N-1) and a ``weights`` channel that is one-hot on target k-1 at time k / fps (all
-  zero at frame 0): linear interpolation between keyframes blends neighbouring frames.
+  zero at frame 0): linear interpolation between keyframes blends neighbouring frames. Each
+  hand has its own material in its base colour (:data:`hoflow.viz.scene.HAND_RGB`): ``skin``
+  for the right hand, ``skin_left`` for the left (added only when a left hand is there).
 
 MANO parameters are not exported (tools cannot use them); they stay in the motion file.
 
@@ -33,7 +35,7 @@ import numpy as np
 
 from hoflow.errors import InputError, OutputExistsError
 from hoflow.geometry.contact import CONTACT_THRESHOLD
-from hoflow.viz.scene import Scene, build_scene, load_sequences
+from hoflow.viz.scene import Scene, build_scene, hand_rgb, load_sequences
 
 __all__ = ["export_glb", "export_obj_sequence", "up_to_y_quaternion"]
 
@@ -42,7 +44,7 @@ _UP_TO_Y = {  # glTF is +Y up: rotation (x, y, z, w) taking the motion's up axis
     "z": [-np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)],   # -90 deg about X: z -> y, y -> -z
     "x": [0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)],    # +90 deg about Z: x -> y
 }
-SKIN_RGBA = [0.91, 0.72, 0.59, 1.0]
+SKIN_RGBA = [*hand_rgb("right").tolist(), 1.0]
 OBJECT_RGBA = [0.50, 0.65, 0.81, 1.0]
 
 
@@ -118,7 +120,11 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
     gl = G.GLTF2(asset=G.Asset(generator="hoflow", version="2.0"))
     gl.bufferViews, gl.accessors, gl.meshes, gl.nodes, gl.materials = [], [], [], [], []
     blob = _Blob(gl)
-    for name, rgba in (("object", OBJECT_RGBA), ("skin", SKIN_RGBA)):
+    mats = [("object", OBJECT_RGBA), ("skin", SKIN_RGBA)]
+    if any(h.side == "left" for h in sc.hands):
+        mats.append(("skin_left", [*hand_rgb("left").tolist(), 1.0]))
+    material = {"right": 1, "left": len(mats) - 1}
+    for name, rgba in mats:
         gl.materials.append(G.Material(name=name, doubleSided=True,
                                        pbrMetallicRoughness=G.PbrMetallicRoughness(
                                            baseColorFactor=rgba, metallicFactor=0.0,
@@ -149,7 +155,8 @@ def export_glb(sequence, out_path, force: bool = False, hand="builtin",
                                          G.ARRAY_BUFFER, minmax=True)} for k in range(1, n)]
         gl.meshes.append(G.Mesh(name=f"{h.side}_hand", weights=[0.0] * (n - 1) or None,
                                 primitives=[G.Primitive(attributes=G.Attributes(POSITION=pos),
-                                                        indices=idx, material=1,
+                                                        indices=idx,
+                                                        material=material.get(h.side, 1),
                                                         targets=targets or None)]))
         gl.nodes.append(G.Node(name=f"{h.side}_hand", mesh=len(gl.meshes) - 1))
         if n > 1:

@@ -35,7 +35,7 @@ import numpy as np
 
 from hoflow.errors import InputError
 from hoflow.geometry.contact import CONTACT_THRESHOLD
-from hoflow.viz.scene import Scene, build_scene, load_sequences
+from hoflow.viz.scene import Scene, build_scene, hand_rgb, load_sequences, rgb_hex
 
 __all__ = ["write_viewer", "viewer_html", "encode_scene", "quantise_frames"]
 
@@ -82,7 +82,7 @@ def encode_scene(scene: Scene) -> dict:
     hands = []
     for h in scene.hands:
         hands.append({
-            "side": h.side, "nv": int(h.vertices.shape[1]),
+            "side": h.side, "nv": int(h.vertices.shape[1]), "color": rgb_hex(hand_rgb(h.side)),
             "faces": _b64gz(h.faces.astype("<u4")),
             "verts": _b64gz(zigzag_planes(quantise_frames(h.vertices, lo, scale))),
             "contact": _b64gz(np.packbits(h.contact.reshape(-1))),
@@ -140,7 +140,7 @@ html,body{margin:0;height:100%;overflow:hidden;font:14px/1.35 system-ui,-apple-s
 _BODY = """
 <canvas id="view"></canvas>
 <div id="title"><h1 id="title-text">{title}</h1><div id="subtitle"></div></div>
-<div id="legend"><span class="sw" style="background:#e8b796"></span>hand
+<div id="legend">{legend}
 <span class="sw" style="background:#e3262b"></span>contact
 <span class="sw" style="background:#7fa6cf"></span>object</div>
 <div id="bar">
@@ -157,6 +157,16 @@ _BODY = """
 """
 
 
+def _legend(scenes: list[Scene]) -> str:
+    """The legend's hand swatches: "hand" when only right hands are shown, else one swatch
+    per side shown ("right hand", "left hand") in that hand's colour."""
+    sides = [s for s in ("right", "left") if any(h.side == s for sc in scenes for h in sc.hands)]
+    sw = '<span class="sw" style="background:{}"></span>{}'
+    if sides in ([], ["right"]):
+        return sw.format(rgb_hex(hand_rgb("right")), "hand")
+    return "\n".join(sw.format(rgb_hex(hand_rgb(s)), f"{s} hand") for s in sides)
+
+
 def viewer_html(scenes: list[Scene], hand_model: str = "builtin") -> str:
     """The complete page (a str) for ``scenes`` (one or more samples)."""
     if not scenes:
@@ -171,7 +181,7 @@ def viewer_html(scenes: list[Scene], hand_model: str = "builtin") -> str:
         "<meta name=\"viewport\" content=\"width=device-width,initial-scale=1\">\n",
         "<meta name=\"generator\" content=\"hoflow\">\n",
         f"<title>{title} - hoflow viewer</title>\n<style>{_CSS}</style></head><body>",
-        _BODY.format(title=title),
+        _BODY.format(title=title, legend=_legend(scenes)),
         f"<script id=\"hoflow-data\" type=\"application/json\">{data}</script>\n",
         "<!-- three.js (MIT, Copyright 2010-2026 three.js authors), vendored subset -->\n",
         f"<script>{_script_safe(_asset('three.bundle.min.js'))}</script>\n",

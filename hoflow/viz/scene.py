@@ -10,6 +10,10 @@ surface (negative inside, :class:`hoflow.geometry.distance.MeshSDF`) is below
 count as contact too. Distances are computed in the object's canonical frame (hand vertices
 moved by the inverse pose), so the object's acceleration structure is built once.
 
+Colours (shared by the viewer, the video and the glTF export): each hand has its own base
+colour (:data:`HAND_RGB`: skin for the right hand, a soft green for the left, so a two-hand
+motion shows which is which) and the same red contact highlight (:data:`CONTACT_RGB`).
+
 Up axis: ``metadata["up_axis"]`` of the sequence ("x", "y" or "z"; "z" for GRAB, GraspXL and
 the synthetic data). Sequences without one (DexYCB camera frames, object-relative frames) are
 shown z-up unless ``up_axis=`` says otherwise.
@@ -26,9 +30,22 @@ import numpy as np
 from hoflow.errors import InputError
 from hoflow.geometry.contact import CONTACT_THRESHOLD
 
-__all__ = ["HandTrack", "Scene", "build_scene", "load_sequences"]
+__all__ = ["HandTrack", "Scene", "build_scene", "load_sequences", "HAND_RGB", "CONTACT_RGB",
+           "hand_rgb", "rgb_hex"]
 
 UP_AXES = ("x", "y", "z")
+HAND_RGB = {"right": (0.91, 0.72, 0.59), "left": (0.55, 0.77, 0.53)}   # base colour, RGB 0..1
+CONTACT_RGB = (0.89, 0.15, 0.17)                                      # contact highlight
+
+
+def hand_rgb(side: str) -> np.ndarray:
+    """(3,) float64 base colour (RGB in 0..1) of the hand ``side``."""
+    return np.array(HAND_RGB.get(side, HAND_RGB["right"]), dtype=np.float64)
+
+
+def rgb_hex(rgb) -> str:
+    """RGB in 0..1 -> "#rrggbb" (each channel truncated to 0..255, as the viewer's colours)."""
+    return "#" + "".join(f"{int(float(c) * 255):02x}" for c in rgb)
 
 
 @dataclass

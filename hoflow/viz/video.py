@@ -27,7 +27,8 @@ import numpy as np
 
 from hoflow.errors import InputError
 from hoflow.geometry.contact import CONTACT_THRESHOLD
-from hoflow.viz.scene import Scene, build_scene, load_sequences
+from hoflow.viz.scene import CONTACT_RGB as _CONTACT
+from hoflow.viz.scene import HAND_RGB, Scene, build_scene, hand_rgb, load_sequences
 
 __all__ = ["render_video", "render_frames", "render_frame", "prepare_view", "parse_camera",
            "CAMERA_PRESETS"]
@@ -38,8 +39,8 @@ CAMERA_PRESETS = {  # name -> (azimuth deg, elevation deg, distance m or None)
 }
 DEFAULT_CAMERA = "three-quarter"
 FOV_DEG = 40.0
-SKIN = np.array([0.91, 0.72, 0.59])
-CONTACT_RGB = np.array([0.89, 0.15, 0.17])
+SKIN = np.array(HAND_RGB["right"])        # the right hand; the left: hand_rgb("left")
+CONTACT_RGB = np.array(_CONTACT)
 OBJECT_RGB = np.array([0.50, 0.65, 0.81])
 BACKGROUND = np.array([0.933, 0.945, 0.961])
 GROUND_RGB = np.array([0.85, 0.865, 0.89])
@@ -218,15 +219,16 @@ def render_frame(scene: Scene, frame: int, size=(640, 480), camera=None, supersa
     view = view or prepare_view(scene, size, camera, supersample)
     R, eye, f, key_dir = view["R"], view["eye"], view["f"], view["key_dir"]
     (W, H), ss = view["size"], view["supersample"]
-    meshes = [(scene.object_world_vertices_at(frame), scene.object_faces, None)]
+    meshes = [(scene.object_world_vertices_at(frame), scene.object_faces, None, None)]
     for h in scene.hands:
-        meshes.append((h.vertices[frame].astype(np.float64), h.faces, h.contact[frame]))
+        meshes.append((h.vertices[frame].astype(np.float64), h.faces, h.contact[frame],
+                       hand_rgb(h.side)))
     verts, cols, tris, off = [], [], [], 0
-    for v, fc, flags in meshes:
+    for v, fc, flags, base in meshes:
         if flags is None:
             rgb = np.broadcast_to(OBJECT_RGB, v.shape)
-        else:
-            rgb = np.where((flags & contact)[:, None], CONTACT_RGB, SKIN)
+        else:   # each hand its own base colour, the same contact red
+            rgb = np.where((flags & contact)[:, None], CONTACT_RGB, base)
         cols.append(_shade(v, vertex_normals(v, fc), rgb, eye, key_dir))
         verts.append(v)
         tris.append(fc + off)

@@ -121,8 +121,9 @@ def test_masked_l1_ignores_padded_frames():
 
 def test_translation_l2_term_is_the_squared_error_in_decimetres(hand):
     """trans_l2 = mean over valid frames of ((10 dt_hand)^2) + the same for the object
-    translation, written out here from the definition; w_trans_l2=0 gives the paper's sum."""
-    m = _model(hand).eval()
+    translation, written out here from the definition; w_trans_l2=0 gives the paper's sum.
+    (pad_loss 'mask': the valid frames only; 'hold' is tests/models/test_vae_ablation.py's.)"""
+    m = _model(hand, loss={"pad_loss": "mask"}).eval()
     batch = smooth_batch(2, 16, 128, seed=3)
     batch["valid_mask"] = torch.arange(16)[None] < torch.tensor([[16], [9]])
     out = m(batch)

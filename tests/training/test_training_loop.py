@@ -127,3 +127,39 @@ def test_keep_every_keeps_step_snapshots(tmp_path):
     last = RunCheckpoint.from_file(tmp_path / "run" / "last.pt")
     twelve = RunCheckpoint.from_file(tmp_path / "run" / "step_0000012.pt")
     assert all(torch.equal(last.model[k], twelve.model[k]) for k in last.model)
+
+
+def test_init_may_lack_only_the_named_new_parts(tmp_path):
+    # a fine-tune may add a head the pre-trained model lacked (the hand-presence head when a
+    # right-only run initialises a mixed-hands run): only prefixes named in init_new may be
+    # missing from the --init checkpoint; the rest must match exactly
+    from _toy_training import ToyData, toy_loss, toy_model
+
+    from hoflow.checkpoints import RunCheckpoint
+    from hoflow.errors import InputError
+    from hoflow.training import TrainConfig, Trainer
+
+    class WithHead(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.body, self.presence = toy_model(0.0), torch.nn.Linear(3, 2)
+
+        def forward(self, x):
+            return self.body(x)
+
+    torch.manual_seed(7)
+    pre = toy_model(0.0)
+    for p in pre.parameters():
+        torch.nn.init.normal_(p)
+    path = RunCheckpoint(kind="toy", config={"name": "toy"},
+                         model={f"body.{k}": v for k, v in pre.state_dict().items()}
+                         ).save(tmp_path / "pre.pt")
+    cfg = TrainConfig(max_steps=1, batch_size=4, device="cpu", warmup_steps=0)
+    with pytest.raises(InputError, match="missing"):
+        Trainer(WithHead(), toy_loss, ToyData(), cfg, tmp_path / "a", kind="toy",
+                model_config={"name": "toy"}, init=path, progress=False)
+    t = Trainer(WithHead(), toy_loss, ToyData(), cfg, tmp_path / "b", kind="toy",
+                model_config={"name": "toy"}, init=path, progress=False,
+                init_new=("presence.",))
+    for k, v in pre.state_dict().items():
+        assert torch.equal(t.model.body.state_dict()[k], v)

@@ -42,7 +42,7 @@
     const pos = new Float32Array(q.length), lo = sample.lo, sc = sample.scale;
     for (let i = 0; i < q.length; i++) { const c = i % 3; pos[i] = lo[c] + q[i] * sc[c]; }
     return {
-      side: h.side, nv: h.nv, positions: pos,
+      side: h.side, nv: h.nv, positions: pos, color: h.color,
       faces: new Uint32Array(await gunzip(h.faces)),
       contact: new Uint8Array(await gunzip(h.contact)),
     };
@@ -85,7 +85,9 @@
         { vertexColors: true, roughness: 0.7, metalness: 0.0, side: THREE.DoubleSide }));
       m.castShadow = true; m.receiveShadow = true; m.frustumCulled = false;
       group.add(m);
-      return { data: h, mesh: m, frame: -1, contactOn: null };
+      // each hand its own base colour (payload "color", e.g. the left hand green)
+      const base = h.color ? new THREE.Color(h.color) : SKIN;
+      return { data: h, mesh: m, frame: -1, contactOn: null, base };
     });
     scene.add(group);
     return { d, group, obj, hands, frame: -1 };
@@ -121,7 +123,7 @@
       const col = g.attributes.color.array, bits = h.data.contact;
       for (let i = 0; i < nv; i++) {
         const j = near * nv + i;
-        const c = contactOn && ((bits[j >> 3] >> (7 - (j & 7))) & 1) ? CONTACT : SKIN;
+        const c = contactOn && ((bits[j >> 3] >> (7 - (j & 7))) & 1) ? CONTACT : h.base;
         col[3 * i] = c.r; col[3 * i + 1] = c.g; col[3 * i + 2] = c.b;
       }
       g.attributes.position.needsUpdate = true; g.attributes.color.needsUpdate = true;

@@ -97,6 +97,7 @@ class PresenceHead(nn.Module):
                                  nn.Linear(hidden, 2))
 
     def forward(self, c: Tensor) -> Tensor:
+        """c (B, hidden) -> (B, 2) logits."""
         return self.net(c)
 
     @torch.no_grad()

@@ -6,10 +6,14 @@
 
 Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e-4):
 
-* Every L1 is a mean absolute error over VALID frames (padded frames are excluded) and over
-  the term's channels: 6D entries for rotations, metres for translations and vertices.
+* Every L1 is a mean absolute error over the SUPERVISED frames and over the term's channels
+  (6D entries for rotations, metres for translations and vertices). Which frames are
+  supervised is ``VAELossConfig.pad_loss``: 'hold' (default, the paper) every frame, the
+  padded tail included (the store pads by repeating the last frame, so the decoder learns to
+  hold the last pose still, and generation, which decodes every frame, gets no drifting
+  tail); 'mask' only the valid frames ``valid_mask`` (the behaviour before the option).
 * ``L_mesh`` compares the HandModel mesh of the decoded parameters with the ground-truth
-  mesh, both with translation ``transl_rel`` (hand minus object translation), on valid
+  mesh, both with translation ``transl_rel`` (hand minus object translation), on supervised
   frames (every ``mesh_frame_stride``-th one; all frames by default). Using the
   decoded object translation instead would let hand-mesh gradients reach the object branch,
   which the paper's stop-gradient on z_o is meant to prevent.
@@ -17,8 +21,8 @@ Choices (the paper only says "l1 losses for all reconstruction terms", beta = 1e
   decimetres (x10, the unit the network sees them in), logged as ``trans_l2``. See
   :class:`hoflow.config.VAELossConfig` for why (translations stall at their median under L1).
 * KL per latent element ``0.5 (mu^2 + sigma^2 - 1 - log sigma^2)``, averaged over latent
-  elements whose 4-frame window holds at least one valid frame (mean, not sum, as in MLD /
-  MoMask, whose beta = 1e-4 assumes this normalisation).
+  elements whose 4-frame window holds at least one supervised frame (mean, not sum, as in
+  MLD / MoMask, whose beta = 1e-4 assumes this normalisation).
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ from hoflow.models.features import (HAND_ROT, HAND_TRANSL_REL, OBJECT_ROT, OBJEC
                                     hand_from_target)
 from hoflow.models.vae.model import VAEOutput
 
-__all__ = ["VAELosses", "kl_to_standard_normal", "masked_l1", "masked_mse", "vae_losses"]
+__all__ = ["VAELosses", "kl_to_standard_normal", "masked_l1", "masked_mse", "supervised_frames",
+           "vae_losses"]
 
 DM = 10.0   # metres -> decimetres for the squared translation terms
 
@@ -96,6 +101,13 @@ def latent_valid(valid: Tensor, stride: int = 4) -> Tensor:
     return valid.reshape(B, N // stride, stride).any(-1)
 
 
+def supervised_frames(valid: Tensor, cfg: VAELossConfig) -> Tensor:
+    """(B,N) valid-frame mask -> the (B,N) frames the loss supervises under ``cfg.pad_loss``:
+    all of them for 'hold' (padded frames repeat the last one: a still hold), ``valid`` for
+    'mask'."""
+    return valid if cfg.pad_loss == "mask" else torch.ones_like(valid)
+
+
 def hand_vertices(hand_model: HandModel, global_orient: Tensor, hand_pose: Tensor,
                   transl: Tensor, betas: Tensor | None) -> Tensor:
     """(M,3), (M,45), (M,3), (M,10) -> (M,V,3) vertices (metres)."""
@@ -115,7 +127,7 @@ def _vae_losses(out: VAEOutput, hand_model: HandModel, cfg: VAELossConfig) -> VA
     out = dataclasses.replace(out, hand=out.hand.float(), object=out.object.float(),
                               mu_o=out.mu_o.float(), logvar_o=out.logvar_o.float(),
                               mu_h=out.mu_h.float(), logvar_h=out.logvar_h.float())
-    valid, feats = out.valid, out.features
+    valid, feats = supervised_frames(out.valid, cfg), out.features
     tgt_h = feats.hand_target
     hr, ht, orr, ot = HAND_ROT, HAND_TRANSL_REL, OBJECT_ROT, OBJECT_TRANSL
     pose = masked_l1(out.hand[..., hr], tgt_h[..., hr], valid)

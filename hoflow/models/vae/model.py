@@ -10,6 +10,12 @@ Shapes: B sequences, N frames (N % 4 == 0), L = N/4 latent steps, Z = ``cfg.late
     z = mu + exp(logvar/2) * eps
     object decoder: z_o -> (B,N,9);  hand decoder: [z_h, stopgrad(z_o)] -> (B,N,99)
 
+Ablations of the paper's Table abl_vae (``VAEConfig``; defaults = the full model above):
+``object_kinematics`` / ``hand_kinematics`` = False remove descriptor blocks (fed as zeros,
+:func:`hoflow.models.features.encoder_inputs`); ``separate_latents`` = False replaces the two
+encoders by one over [f_s, object, hand] giving one (B,N/4,2Z) code z = [z_o | z_h] that both
+decoders read whole (no stop-gradient: there is no separate object code to protect).
+
 The hand decoder predicts its translation relative to the object's, so the decoded hand is
 placed by the decoded object motion (world transl = transl_rel + decoded t_o,
 :func:`hoflow.models.features.params_from_targets`): our reading of the paper's "the hand
@@ -34,6 +40,7 @@ MANO data) must not end up in checkpoints; it is moved to the input's device on 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -45,7 +52,7 @@ from hoflow.hands import load_hand
 from hoflow.hands.base import HandModel
 from hoflow.models.features import (HAND_DIM, HAND_TARGET_DIM, HAND_TARGET_TRANSL_CHANNELS,
                                     HAND_TRANSL_CHANNELS, OBJECT_DIM, OBJECT_TRANSL_CHANNELS,
-                                    InteractionFeatures, compute_features)
+                                    InteractionFeatures, compute_features, encoder_inputs)
 from hoflow.models.vae.pointnet2 import PointNet2Encoder
 from hoflow.models.vae.temporal import (FRAMES_PER_LATENT, TemporalDecoder, TemporalEncoder,
                                         decoder_flops, encoder_flops, kaiming_init)
@@ -100,12 +107,18 @@ class InterVAE(nn.Module):
         object.__setattr__(self, "hand_model", hand_model)   # unregistered on purpose
         D = cfg.frame_dim
         self.spatial = PointNet2Encoder(cfg.pointnet)
-        self.object_encoder = TemporalEncoder(D + OBJECT_DIM, cfg)
-        self.hand_encoder = TemporalEncoder(D + HAND_DIM, cfg)
-        self.object_decoder = TemporalDecoder(cfg.latent_dim, OBJECT_DIM, cfg)
+        if cfg.separate_latents:
+            self.object_encoder = TemporalEncoder(D + OBJECT_DIM, cfg)
+            self.hand_encoder = TemporalEncoder(D + HAND_DIM, cfg)
+            self.object_decoder = TemporalDecoder(cfg.latent_dim, OBJECT_DIM, cfg)
+            encoders = (self.object_encoder, self.hand_encoder)
+        else:   # one code of 2Z per step (the same latent size as z_o and z_h together)
+            self.shared_encoder = TemporalEncoder(D + OBJECT_DIM + HAND_DIM, _shared(cfg))
+            self.object_decoder = TemporalDecoder(2 * cfg.latent_dim, OBJECT_DIM, cfg)
+            encoders = (self.shared_encoder,)
         self.hand_decoder = TemporalDecoder(2 * cfg.latent_dim, HAND_TARGET_DIM, cfg)
         if cfg.init == "kaiming":
-            for enc in (self.object_encoder, self.hand_encoder):
+            for enc in encoders:
                 kaiming_init(enc, (enc.to_mu, enc.to_logvar))
             for dec in (self.object_decoder, self.hand_decoder):
                 kaiming_init(dec, (dec.conv_out,))
@@ -146,10 +159,17 @@ class InterVAE(nn.Module):
     # ------------------------------------------------------------------- encode / decode
     def _encode_features(self, feats: InteractionFeatures, canonical: Tensor,
                          object_ids: Tensor | None, per_frame_grouping: bool = False):
-        f_s = self.spatial(canonical, feats.point_maps, feats.point_offsets, object_ids,
-                           per_frame_grouping)
-        obj_in = feats.object * _OBJECT_IN_SCALE.to(f_s)
-        hand_in = feats.hand * _HAND_IN_SCALE.to(f_s)
+        cfg = self.cfg
+        maps, offsets, obj, hand = encoder_inputs(feats, cfg.object_kinematics,
+                                                  cfg.hand_kinematics)
+        f_s = self.spatial(canonical, maps, offsets, object_ids, per_frame_grouping)
+        obj_in = obj * _OBJECT_IN_SCALE.to(f_s)
+        hand_in = hand * _HAND_IN_SCALE.to(f_s)
+        if not cfg.separate_latents:
+            mu, lv = (t.transpose(1, 2) for t in self.shared_encoder(
+                torch.cat([f_s, obj_in, hand_in], dim=-1)))
+            Z = cfg.latent_dim
+            return mu[..., :Z], lv[..., :Z], mu[..., Z:], lv[..., Z:]
         mu_o, lv_o = self.object_encoder(torch.cat([f_s, obj_in], dim=-1))
         mu_h, lv_h = self.hand_encoder(torch.cat([f_s, hand_in], dim=-1))
         return tuple(t.transpose(1, 2) for t in (mu_o, lv_o, mu_h, lv_h))
@@ -164,7 +184,12 @@ class InterVAE(nn.Module):
     def decode(self, z_o: Tensor, z_h: Tensor) -> dict[str, Tensor]:
         """z_o, z_h (B, N/4, Z) -> dict(object (B,N,9), hand (B,N,99)), scene frame.
 
-        The hand decoder sees ``z_o`` detached: hand losses do not move the object branch."""
+        The hand decoder sees ``z_o`` detached: hand losses do not move the object branch.
+        With ``separate_latents=False`` both decoders read the whole code [z_o | z_h]."""
+        if not self.cfg.separate_latents:
+            z = torch.cat([z_o, z_h], dim=-1).transpose(1, 2)
+            return {"object": self.object_decoder(z) / _OBJECT_IN_SCALE.to(z_o),
+                    "hand": self.hand_decoder(z) / _HAND_OUT_SCALE.to(z_h)}
         obj = self.object_decoder(z_o.transpose(1, 2)) / _OBJECT_IN_SCALE.to(z_o)
         hand = self.hand_decoder(torch.cat([z_h, z_o.detach()], dim=-1).transpose(1, 2))
         return {"object": obj, "hand": hand / _HAND_OUT_SCALE.to(z_h)}
@@ -204,11 +229,20 @@ class InterVAE(nn.Module):
                              got=frames)
         cfg, D, Z = self.cfg, self.cfg.frame_dim, self.cfg.latent_dim
         spatial = frames * self.spatial.flops_per_frame(cfg.num_points)
-        enc = (encoder_flops(D + OBJECT_DIM, cfg, frames)
-               + encoder_flops(D + HAND_DIM, cfg, frames))
-        dec = (decoder_flops(Z, OBJECT_DIM, cfg, frames)
-               + decoder_flops(2 * Z, HAND_TARGET_DIM, cfg, frames))
+        if cfg.separate_latents:
+            enc = (encoder_flops(D + OBJECT_DIM, cfg, frames)
+                   + encoder_flops(D + HAND_DIM, cfg, frames))
+            dec = decoder_flops(Z, OBJECT_DIM, cfg, frames)
+        else:
+            enc = encoder_flops(D + OBJECT_DIM + HAND_DIM, _shared(cfg), frames)
+            dec = decoder_flops(2 * Z, OBJECT_DIM, cfg, frames)
+        dec += decoder_flops(2 * Z, HAND_TARGET_DIM, cfg, frames)
         return int(spatial + enc + dec)
+
+
+def _shared(cfg: VAEConfig) -> VAEConfig:
+    """The config of the one encoder of ``separate_latents=False``: latents of 2 Z."""
+    return dataclasses.replace(cfg, latent_dim=2 * cfg.latent_dim)
 
 
 def build_vae(cfg: VAEConfig, hand: str = "builtin", mano_dir: str | None = None) -> InterVAE:
