@@ -98,29 +98,24 @@ def matmul_peak(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int 
 
 
 def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    """The CPU's model name (:func:`hoflow.utils.precision.cpu_model`), else the machine."""
+    from hoflow.utils.precision import cpu_model as _model
+    return _model() or platform.machine()
 
 
 def cpu_flags() -> set[str]:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
+    """The CPU's feature flags (:func:`hoflow.utils.precision.cpu_flags`)."""
+    from hoflow.utils.precision import cpu_flags as _flags
+    return set(_flags())
 
 
 def machine_info(device: torch.device | str = "cpu") -> str:
     """One line: CPU model, cores/threads, AMX, torch version, device, load, UTC date."""
     flags = cpu_flags()
     amx = "AMX" if {"amx_bf16", "amx_tile"} & flags else "no AMX"
+    # the flags that decide whether bf16 is fast (hoflow.utils.precision)
+    amx += ", AVX512-BF16" if "avx512_bf16" in flags else ", no AVX512-BF16"
+    amx += ", AVX-512" if "avx512f" in flags else ", no AVX-512"
     parts = [f"CPU: {cpu_model()} ({os.cpu_count()} logical CPUs, torch threads "
              f"{torch.get_num_threads()}, {amx})", f"torch {torch.__version__}",
              f"python {platform.python_version()}"]

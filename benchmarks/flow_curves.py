@@ -17,7 +17,9 @@ and its ``last.pt``:
 * the train loss of ``log.csv`` (mean of the last 10 logged rows before the snapshot).
 
 Prints and saves ``benchmarks/results/flow_curves.md`` (+ ``flow_curves.csv``) and, with
-``--png``, a plot of both curves against steps.
+``--png``, a plot of both curves against steps. Each snapshot's row is cached in
+``RUN/curves_cache.json`` (keyed by the settings), so re-running while training goes on only
+measures the new snapshots.
 """
 
 from __future__ import annotations
@@ -190,8 +192,17 @@ def main(argv=None) -> int:
         from hoflow.evaluator.evaluate import Evaluator, read_motions
         ev = Evaluator.load(args.evaluator)
         reference = read_motions([args.data], split="test", frame_step=ev.frame_step)
+    import json
+
+    from hoflow.utils.io import atomic_write_text
+    cache_path = run / "curves_cache.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
     rows = []
     for step, path in snaps:
+        key = json.dumps([path.name, step, args.pairs, args.passes, args.evaluator, args.cfg])
+        if key in cache:
+            rows.append(cache[key])
+            continue
         row = {"step": step, "snapshot": path.name}
         hl = heldout_loss(path, store, args.passes)
         row["heldout_flow_loss"] = hl["flow_loss"]
@@ -200,6 +211,8 @@ def main(argv=None) -> int:
         if ev is not None:
             row.update(text_scores(path, args.data, ev, args.pairs, args.cfg, reference))
         rows.append(row)
+        cache[key] = row
+        atomic_write_text(cache_path, json.dumps(cache, indent=1))
         print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()},
               flush=True)
     cols = ["step", "held-out flow loss", "held-out presence BCE", "train loss"]

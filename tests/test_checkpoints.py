@@ -160,10 +160,11 @@ def test_bundled_checkpoint_equals_a_raw_load():
     assert {k: vae[k] for k in raw_vae if k != "loss"} == {k: v for k, v in raw_vae.items()
                                                             if k != "loss"}
     assert {k: vae["loss"][k] for k in raw_vae["loss"]} == raw_vae["loss"]
+    added = {k: True for k in ("object_kinematics", "hand_kinematics", "separate_latents")}
     assert {k: vae[k] for k in set(vae) - set(raw_vae)} == {
-        k: True for k in ("object_kinematics", "hand_kinematics", "separate_latents")}
-    assert {k: vae["loss"][k] for k in set(vae["loss"]) - set(raw_vae["loss"])} == {
-        "pad_loss": "mask"}
+        k: v for k, v in added.items() if k not in raw_vae}
+    assert {k: vae["loss"][k] for k in set(vae["loss"]) - set(raw_vae["loss"])} == (
+        {} if "pad_loss" in raw_vae["loss"] else {"pad_loss": "mask"})
     # flow config: the stored keys unchanged; keys added since load at their legacy defaults
     flow = conf["flow"]
     assert {k: flow[k] for k in raw["config"]["flow"]} == raw["config"]["flow"]
