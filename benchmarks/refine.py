@@ -34,11 +34,14 @@ from benchmarks.common import (Table, busy_warning, command_line, machine_info, 
 
 SETTINGS = {   # name -> RefineConfig overrides
     "default (adam+lbfgs, 30)": {},
-    "adam+lbfgs, 20": {"iterations": 20, "lbfgs_steps": 8},
-    "adam+lbfgs, 60": {"iterations": 60, "lbfgs_steps": 20},
+    "adam+lbfgs, 20": {"iterations": 20, "lbfgs_steps": 4},
+    "adam+lbfgs, 40": {"iterations": 40, "lbfgs_steps": 6},
+    "adam+lbfgs, 60": {"iterations": 60, "lbfgs_steps": 10},
     "adam, 30": {"optimizer": "adam"},
-    "lbfgs, 30": {"optimizer": "lbfgs"},
-    "adam, 30, every frame": {"optimizer": "adam", "alternate_frames": False},
+    "previous default (lr 0.003, 12 contact vertices, 30)": {
+        "lr": 0.003, "lbfgs_steps": 10, "w_penetration": 10.0, "w_hand_hand": 10.0,
+        "penetration_margin": 0.0005, "contact_margin": 0.003, "contact_vertices": 12,
+        "keep_depth": 0.0, "hand_hand_margin": 0.001},
 }
 _PROMPT = "pick up the {}"
 
@@ -88,8 +91,8 @@ def speed_table(seqs, hands, repeats):
     from hoflow.refine import refine_sequences
     from hoflow.refine.core import _LATTICES, object_lattice
 
-    t = Table(["setting", "input", "s / sequence", "max pen. mm (before -> after)",
-               "evaluations"])
+    t = Table(["setting", "input", "s / sequence", "CPU s / sequence",
+               "max pen. mm (before -> after)", "evaluations"])
     bottle = [s for s in seqs if s.object.name.startswith("bottle")]
     one = seqs[0]
     two = _two_hands((bottle or seqs)[0])
@@ -104,13 +107,18 @@ def speed_table(seqs, hands, repeats):
                              ("batch of 4, 1 hand", four)):
             if name != "default (adam+lbfgs, 30)" and label != "1 hand, 160 frames":
                 continue
-            out = []
-            tm = time_call(lambda: out.append(refine_sequences(batch, hands, cfg)),
-                           warmup=1, repeats=repeats)
+            out, cpu = [], []
+
+            def run():
+                c0 = time.process_time()
+                out.append(refine_sequences(batch, hands, cfg))
+                cpu.append(time.process_time() - c0)
+            tm = time_call(run, warmup=1, repeats=repeats)
             res = out[-1]
             pen = "; ".join(f"{r.energies_before['max_penetration_mm']:.1f} -> "
                             f"{r.energies_after['max_penetration_mm']:.1f}" for r in res)
-            t.add([name, label, tm.best / len(batch), pen, res[0].iterations])
+            t.add([name, label, tm.best / len(batch), min(cpu[1:] or cpu) / len(batch), pen,
+                   res[0].iterations])
     _LATTICES.clear()
     lat = Table(["object", "lattice nodes", "pitch mm", "build s"])
     for s in seqs[::max(1, len(seqs) // 4)][:4]:
@@ -121,9 +129,9 @@ def speed_table(seqs, hands, repeats):
     return t, lat
 
 
-QUALITY = {"refined (default)": {}, "refined (adam+lbfgs, 20)": {"iterations": 20,
-                                                                  "lbfgs_steps": 8},
-           "refined (adam+lbfgs, 60)": {"iterations": 60, "lbfgs_steps": 20}}
+QUALITY = {"refined (default)": {},
+           "refined (adam+lbfgs, 20)": SETTINGS["adam+lbfgs, 20"],
+           "refined (adam+lbfgs, 60)": SETTINGS["adam+lbfgs, 60"]}
 
 
 def quality_tables(groups, demo, hands):
@@ -193,8 +201,11 @@ def main(argv=None) -> int:
         settings.add([k, str(v)])
     notes = [f"objects: {', '.join(args.objects)}; {args.samples} samples each of "
              f"'{_PROMPT}', seed {args.seed}; the demo: 'pick up the mug', seed 0",
-             "s / sequence: wall time of refine_sequences (lattice cached) / sequences; "
-             "the lattice build is per distinct object mesh and is cached across calls",
+             "s / sequence: wall time of refine_sequences (lattice cached) / sequences, best "
+             f"of {args.repeats}; CPU s / sequence: this process's CPU time (torch threads "
+             f"{args.threads}), best of the same runs: steadier than wall time when other jobs "
+             "share the cores; the lattice build is per distinct object mesh and is cached "
+             "across calls",
              "max pen. mm: the deepest watched hand vertex per sequence, from the refinement's "
              "own lattice (the metrics' ID is the exact mean over penetrating frames)"]
     warn = busy_warning()

@@ -3,8 +3,9 @@
 wrongly typed values with a one-line :class:`~hoflow.errors.InputError`).
 
 Lengths are metres, speeds m/s, times seconds, angles radians. The energy's terms and what
-each weight multiplies are described in :mod:`hoflow.refine.energy`; the defaults are the
-"fast" setting chosen with ``benchmarks/refine.py`` (``benchmarks/results/refine_speed.md``).
+each weight multiplies are described in :mod:`hoflow.refine.energy`; the defaults were
+chosen on held-out raw samples with ``benchmarks/refine_heldout.py``
+(``benchmarks/results/refine_heldout.md``; speed: ``benchmarks/results/refine_speed.md``).
 """
 
 from __future__ import annotations
@@ -31,12 +32,15 @@ class RefineConfig:
     # 'adam+lbfgs': Adam while some vertex is deeper than adam_until (at most iterations -
     # lbfgs_steps steps), then L-BFGS with the rest; 'adam' / 'lbfgs' alone
     optimizer: str = "adam+lbfgs"
-    lbfgs_steps: int = 10
+    lbfgs_steps: int = 5
     adam_until: float = 0.001
     # Adam step in metres for translations; rotations step lr / 0.1 m (wrist) and lr / 0.05 m
     # (finger joints) radians, i.e. about the same displacement at the hand's extremities.
     # Decays linearly to lr_final_fraction * lr over the Adam steps.
-    lr: float = 0.003
+    # 0.01: deep penetration (a hand 3 cm inside a cylinder) needs the travel; 0.003 (the
+    # first setting) left IV_r 3.5 cm^3 at 30 steps on a 32-file held-out subset, 0.01 0.86
+    # (benchmarks/results/refine_heldout.md)
+    lr: float = 0.01
     lr_final_fraction: float = 0.05
     adam_beta1: float = 0.5           # little momentum: no overshoot when a hinge switches off
     adam_beta2: float = 0.99
@@ -55,9 +59,9 @@ class RefineConfig:
     alternate_frames: bool = True
     final_full_steps: int = 5
     # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
-    w_penetration: float = 10.0       # sum over hand vertices of relu(margin - d)^2
+    w_penetration: float = 30.0       # sum over hand vertices of relu(margin - d)^2
     w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
-    w_hand_hand: float = 10.0         # sum over vertices of relu(margin - capsule distance)^2
+    w_hand_hand: float = 30.0         # sum over vertices of relu(margin - capsule distance)^2
     w_velocity: float = 0.1           # |change of the correction between frames|^2
     w_acceleration: float = 0.1       # |second difference of the correction|^2
     w_transl: float = 0.05            # |translation correction|^2 (mm^2)
@@ -66,12 +70,18 @@ class RefineConfig:
     w_joint_limits: float = 100.0     # squared excursion outside the model's joint limits
     w_object: float = 1.0             # object correction prior (mm^2 and 100 x rad^2)
     # -- geometry ----------------------------------------------------------------------------
-    penetration_margin: float = 0.0005  # hand vertices are pushed to d >= this
+    penetration_margin: float = 0.001   # hand vertices are pushed to d >= this
     penetration_band: float = 0.008   # only vertices nearer than this (at selection) watched
-    contact_margin: float = 0.003     # contact vertices are pulled to d <= this
+    contact_margin: float = 0.004     # contact vertices are pulled to d <= this
     contact_reach: float = 0.03       # a hand farther than this from a held object is left
-    contact_vertices: int = 12        # k: the closest region vertices pulled, per hand+frame
-    hand_hand_margin: float = 0.001   # one hand's vertices vs the other's bone capsules
+    # k: the closest region vertices pulled, per hand+frame (a good synthetic grasp of a 4 cm
+    # ball has ~33 within 4 mm: more would drag a resting hand)
+    contact_vertices: int = 30
+    # frames (held or not) where the generated hand's contact regions are at least this deep
+    # inside the object get the contact term too: pushed out, the hand stays at the surface
+    # instead of ending wherever the push left it (0: held frames only)
+    keep_depth: float = 0.005
+    hand_hand_margin: float = 0.002   # one hand's vertices vs the other's (inner) bone capsules
     moving_speed: float = 0.03        # object surface speed above which it moves (m/s)
     hold_padding: float = 0.15        # s: held frames extend this far around moving ones
     smooth_vertices: int = 32         # vertices (with the 16 joints) in the smoothness terms
@@ -93,6 +103,7 @@ class RefineConfig:
                                       "knot_frames"))
         check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
                        + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
+                          "keep_depth",
                           "penetration_margin", "contact_margin", "hand_hand_margin",
                           "hold_padding"], minimum=0)
         for name in ("lr", "adam_beta2", "penetration_band", "contact_reach", "moving_speed",

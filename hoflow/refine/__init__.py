@@ -14,8 +14,8 @@ hand-hand penetration (one hand's vertices against the other's bone capsules), s
 the correction (velocity and acceleration of joints and vertices), and a prior that keeps the
 result near the generated parameters and inside the model's joint limits. Adam (default) or
 L-BFGS; the hand is skinned only at the vertices each term needs (:mod:`.rig`), which is what
-keeps a 160-frame sequence well under a second on a 2-core CPU
-(``benchmarks/refine.py``).
+keeps a one-hand 160-frame sequence at ~0.75 s on one core of the 2-core CPU (two hands ~1.7 s;
+``benchmarks/refine.py``, ``benchmarks/refine_heldout.py``).
 
 * :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
 * :mod:`.batch`  — rows, pairs and held frames of one batch

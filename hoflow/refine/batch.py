@@ -7,10 +7,12 @@ Then the **pairs** (row, vertex) each term looks at, chosen at the generated pos
 
 * penetration: every hand vertex within ``penetration_band`` of the object (or inside it);
 * contact: on held frames, every contact-region vertex (pads + palm) of each hand whose region
-  comes within ``contact_reach`` of the object;
+  comes within ``contact_reach`` of the object, and on any frame where it is at least
+  ``keep_depth`` inside the object (pushed out, the hand stays at the surface);
 * smoothness: the rig's ``smooth_ids`` vertices of every row (with the 16 joints);
 * hand-hand (two hands): vertices of one hand within 6 mm of the other's capsules, at the
-  start (with each vertex's 2 nearest capsules).
+  start and at every re-selection (with each vertex's 2 nearest capsules): hands pushed out
+  of the object may meet.
 
 Held frames: the object's surface points (64 of ``object.points``) move at a speed (mean
 displacement between frames x fps, averaged over 5 frames) above ``moving_speed``; held =
@@ -223,11 +225,14 @@ class Batch:
                             self.smooth.base)
             self.track0 = torch.cat([pos, xs], 1) * 1e3                    # (R,16+S,3) mm
             kp = torch.cat([pos, xs[:, :5]], 1)
-        # contact rows: held rows whose regions come within reach at the start
-        self.contact_rows = torch.cat([torch.nonzero((self.row_track == t) & self.row_held
-                                                     ).flatten() for t in range(len(self.tracks))])
+        # contact rows: held rows whose regions come within reach at the start, and (keep_depth)
+        # every row whose regions are at least keep_depth inside the object (it keeps contact)
+        touch = self.cfg.keep_depth > 0
+        self.contact_rows = torch.cat([torch.nonzero((self.row_track == t) & (
+            self.row_held | touch)).flatten() for t in range(len(self.tracks))])
         self.pen, contact, dmin = select(self, params0, kp, self.obj_R0, self.obj_t0)
-        keep = self.contact_rows[dmin < self.cfg.contact_reach]
+        keep = self.contact_rows[((dmin < self.cfg.contact_reach) & self.row_held[
+            self.contact_rows]) | (touch & (dmin <= -self.cfg.keep_depth))]
         self.contact_rows = keep
         self.contact = contact.take(torch.isin(contact.rows, keep))
         self.hh = self._hand_hand(params0, kp)
@@ -251,7 +256,10 @@ class Batch:
         object poses ``oR`` / ``ot``): choose the watched vertices again (:func:`select`) and
         make the current pose the reference of :func:`skin_relative` (exact positions)."""
         with torch.no_grad():
-            self.pen, self.contact, _ = select(self, params, self.keypoints(params, pos), oR, ot)
+            kp = self.keypoints(params, pos)
+            self.pen, self.contact, _ = select(self, params, kp, oR, ot)
+            if len(self.tracks) > len(self.seqs):   # two hands somewhere: they may have met
+                self.hh = self._hand_hand(params, kp)
             self._reference(params, R_w, pos)
 
     def _hand_hand(self, params: Tensor, kp: Tensor) -> Slots:

@@ -7,12 +7,14 @@ generated motion:
 
 * ``penetration``  ``w_penetration * sum_v relu(penetration_margin - d_v)^2`` over the hand
   vertices near the object;
-* ``contact``      on held frames, for each hand within reach: the ``contact_vertices``
+* ``contact``      on held frames, for each hand within reach (and on any frame where the
+  generated hand's regions are ``keep_depth`` inside the object): the ``contact_vertices``
   region vertices (pads, palm) with the smallest ``d``, ``w_contact * sum relu(d -
   contact_margin)^2``; only the closest few, so the grasp closes where it already nearly
   touches and is not flattened onto the surface;
 * ``hand_hand``    two hands: ``w_hand_hand * sum relu(hand_hand_margin - (|v - segment| -
-  radius))^2``, one hand's vertices against the other's bone capsules, both ways;
+  radius))^2``, one hand's vertices against the other's bone capsules, both ways (the pairs
+  chosen again at every re-selection);
 * ``velocity``     ``w_velocity * sum |c_{t+1} - c_t|^2`` and ``acceleration``
   ``w_acceleration * sum |c_{t+1} - 2 c_t + c_{t-1}|^2``: the correction changes smoothly,
   so the generated motion's own dynamics stay and the fix does not flicker;

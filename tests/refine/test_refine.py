@@ -166,3 +166,56 @@ def test_bad_inputs_are_one_line_errors(hand):
         refine_sequences([seq], {"left": load_hand("builtin", "left")})
     with pytest.raises(InputError, match="Sequence"):
         refine_sequences(["not a sequence"], {"right": hand})
+
+
+def test_pushed_into_a_still_sphere_keeps_its_contact(hand):
+    # keep_depth: the object is still (no held frame), the hand starts 4 mm inside it; pushed
+    # out, its closest contact-region vertices end at the surface, not wherever the push left
+    from hoflow.hands.regions import contact_regions
+
+    seq = make_scene(hand, gap=-0.004, moving=False)
+    cfg = RefineConfig(keep_depth=0.001, contact_vertices=12)   # a flat palm on a 4 cm ball
+    r = refine_sequences([seq], {"right": hand}, cfg)[0]
+    assert r.sequence.metadata["refine"]["summary"]["held_frames"] == 0
+    d = sphere_distance(r.sequence, hand)
+    assert d.min() > -0.001                                   # out, every frame
+    region = np.sort(d[:, contact_regions(hand)["all"]], axis=1)
+    assert region[:, cfg.contact_vertices - 1].max() < cfg.contact_margin + 0.0015  # (10 without)
+
+
+def test_keep_depth_leaves_a_hand_that_does_not_touch(hand):
+    # 1 cm from a still object: not touching, so keep_depth adds nothing; the hand stays
+    seq = make_scene(hand, gap=0.01, moving=False)
+    r = refine_sequences([seq], {"right": hand}, RefineConfig(keep_depth=0.001))[0]
+    move = np.linalg.norm(hand_vertices(r.sequence, hand) - hand_vertices(seq, hand), axis=-1)
+    assert move.max() < 1e-4
+
+
+def test_hands_that_meet_during_refinement_are_watched():
+    # hand-hand pairs are chosen again at each re-selection: two hands 10 cm apart at the
+    # start, then moved (by the corrections) until their palms overlap, are watched there
+    from hoflow.refine.batch import Batch
+    from hoflow.refine.core import _rig, object_lattice
+    from hoflow.refine.energy import Variables, reselect
+    from hoflow.refine.sdf import SDFBank
+
+    right, left = load_hand("builtin", "right"), load_hand("builtin", "left")
+    T = 2
+    obj = np.tile(np.eye(4), (T, 1, 1))
+    obj[:, :3, 3] = [0.0, -0.3, 0.0]
+    z = np.zeros((T, 3))
+    hands = {"right": HandParams(z, np.zeros((T, 45)), z, hand_model="builtin"),
+             "left": HandParams(np.tile([np.pi, 0, 0], (T, 1)), np.zeros((T, 45)),
+                                np.tile([0.0, -0.125, 0.0], (T, 1)), hand_model="builtin")}
+    seq = Sequence(FPS, "two hands", sphere(), obj.astype(np.float32), hands)
+    cfg = RefineConfig()
+    models = {"right": right, "left": left}
+    rigs = {s: _rig(models[s], cfg, "cpu") for s in models}
+    b = Batch([seq], rigs, models, SDFBank([object_lattice(seq.object, cfg)]), [0], cfg)
+    assert len(b.hh) == 0                                      # 10 cm apart: nothing close
+    x = Variables(b, False)
+    left_knots = torch.as_tensor([b.tracks[t][1] == "left" for t in b.row_track.tolist()])
+    with torch.no_grad():
+        x.tr[torch.unique(b.row_knots[0][left_knots])] = torch.tensor([0.0, 100.0, 0.0])
+    reselect(b, x)                                            # now 2.5 cm apart: overlapping
+    assert len(b.hh) > 0 and float(b.hh.mask.sum()) > 100
