@@ -1,11 +1,13 @@
 """The synthetic-data quality protocol, end to end at a fixed budget, as one command.
 
-    python -m benchmarks.quality --workdir runs/quality            # ~72 min on 2 quiet cores
+    python -m benchmarks.quality --workdir runs/quality            # ~80 min on 2 quiet cores
     python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, a few minutes
     python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
 
 (Full budget: 67 min measured before the R4 + refine and text-motion steps were added; they
-add an estimated 5 min. Quick: 4.4-4.8 min measured on the shared 2-core machine, load 3-4.)
+add an estimated 5 min, the R2 row an estimated 8 min: its pose VAE at ~0.16 s/step (batch
+32 x 160 frames), its flow run and evaluations. Quick: 4.4-4.8 min measured on the shared
+2-core machine, load 3-4; 6.4 min with the R2 row, load 4.)
 
 Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.log):
 
@@ -14,8 +16,10 @@ Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.l
 2. ``hoflow train vae`` (small preset) -> ``hoflow evaluate-vae`` (E_j, E_v, E_o, CD_o)
 3. ``hoflow encode`` -> ``hoflow train flow`` for R4 (``--variant mar``) and R3
    (``--variant parallel``, sampled with 1 iteration); R1 (``--variant pose`` on
-   ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so
-4. ``hoflow sample --no-refine`` on the held-out test pairs (R1 / R3 / R4 rows: the raw model
+   ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so;
+   R2 (LatentHOI's representation: ``hoflow train pose-vae`` -> ``hoflow encode`` with the
+   pose VAE -> ``--variant latenthoi``), trained and sampled like R1 (same flow budget)
+4. ``hoflow sample --no-refine`` on the held-out test pairs (R1-R4 rows: the raw model
    output, as the paper compares models), and the "R4 + refine" row: ``hoflow sample`` with
    its default refinement, same seed, so those are the raw R4 samples refined
 5. ``hoflow evaluate`` with both protocols (exact, latenthoi) on every row and on the
@@ -46,6 +50,7 @@ from pathlib import Path
 
 from benchmarks.common import Table, command_line, fmt, machine_info, render_report, \
     save_report
+from benchmarks.quality_r2 import R1, R2, insert_row, prepare_r2
 from benchmarks.quality_tables import PROTOCOLS, data_hands_note, hand_match, intent_table, \
     paper_table, refinement_note, store_hand_sets, text_table, vae_table
 from hoflow.errors import HoflowError, InputError
@@ -68,11 +73,14 @@ BUDGETS = {
     "full": dict(num_objects=48, per_object=8, frames=160, held_out=0.25, vae_preset="small",
                  flow_preset="small", vae_steps=1000, flow_steps=1000, batch=16,
                  flow_batch=32, vae_lr=(1e-3, 1e-4, 20, 0.998),
-                 flow_lr=(3e-4, 3e-5, 100, 0.999), num_samples=4, max_pairs=16),
+                 flow_lr=(3e-4, 3e-5, 100, 0.999), num_samples=4, max_pairs=16,
+                 pose_vae_preset="small", pose_vae_steps=1000, pose_vae_batch=32,
+                 pose_vae_lr=(1e-3, 1e-5, 50, 0.999)),
     "quick": dict(num_objects=6, per_object=2, frames=40, held_out=0.34, vae_preset="tiny",
                   flow_preset="tiny", vae_steps=4, flow_steps=4, batch=4, flow_batch=4,
                   vae_lr=(1e-3, 1e-4, 1, 0.9), flow_lr=(3e-4, 3e-5, 1, 0.9), num_samples=2,
-                  max_pairs=2),
+                  max_pairs=2, pose_vae_preset="tiny", pose_vae_steps=4, pose_vae_batch=4,
+                  pose_vae_lr=(1e-3, 1e-4, 1, 0.9)),
 }
 
 
@@ -196,9 +204,17 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             r.step("encode_pose", ["encode", "--pose", "--data", str(store), "--force",
                                    "--no-progress"], done=w / "encoded_pose.ok")
             (w / "encoded_pose.ok").write_text("pose tokens written\n")
-            runs = {"R1 (pose space)": ("pose", "r1", []), **runs}
+            runs = {R1: ("pose", "r1", []), **runs}
         except StepFailed as e:
             r1_reason = f"R1: not available ({e})"
+    pose_vae = w / "pose_vae" / "last.pt"
+    r2_reason = "R2: not requested (--no-r2)" if args.no_r2 else prepare_r2(
+        r.step, StepFailed, store, pose_vae, b, dev, _train_args(
+            b["pose_vae_steps"], b["pose_vae_batch"], b["pose_vae_lr"], pose_vae.parent,
+            args.seed))
+    if r2_reason is None:   # R2 sits after R1 (the paper's row order)
+        runs = {k: v for k, v in runs.items() if k == R1} | {R2: ("latenthoi", "r2", [])} | {
+            k: v for k, v in runs.items() if k != R1}
     gt = w / "samples_gt"
     if not (args.reuse and gt.exists()):
         shutil.rmtree(gt, ignore_errors=True)
@@ -207,7 +223,8 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
     for method, (variant, tag, sample_extra) in runs.items():
         out = w / f"flow_{tag}"
         try:
-            vae_arg = [] if variant == "pose" else ["--vae", str(vae)]
+            vae_arg = [] if variant == "pose" else ["--vae", str(
+                pose_vae if variant == "latenthoi" else vae)]
             r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
                                          "--variant", variant, "--preset", b["flow_preset"], *dev,
                                          *_train_args(b["flow_steps"], b["flow_batch"],
@@ -220,9 +237,12 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             (samples / "done.ok").write_text("sampled (raw, --no-refine)\n")
             jobs.append((method, tag, samples))
         except StepFailed as e:
-            if variant != "pose":
+            if variant not in ("pose", "latenthoi"):
                 raise
-            r1_reason = f"R1: not available ({e})"
+            if variant == "pose":
+                r1_reason = f"R1: not available ({e})"
+            else:
+                r2_reason = f"R2: not available ({e})"
             continue
         if tag == "r4":   # the same seed's R4 samples, refined (default RefineConfig)
             refined = w / "samples_r4_refine"
@@ -255,10 +275,14 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
         hands = {m: hand_match(store, folder) for m, _, folder in jobs}
     else:
         hands = {m: f"- (one hand set: {', '.join(sorted(names))})" for m, _, _ in jobs}
+    if r2_reason:   # after R1's row (inserted below, before it)
+        evals = insert_row(evals, R2, {p: r2_reason for p in PROTOCOLS}, R1)
+        texts = insert_row(texts, R2, r2_reason, R1)
+        notes.append(r2_reason)
     if r1_reason:
         first = {GT: evals.pop(GT)}
-        evals = {**first, "R1 (pose space)": {p: r1_reason for p in PROTOCOLS}, **evals}
-        texts = {GT: texts.pop(GT), "R1 (pose space)": r1_reason, **texts}
+        evals = {**first, R1: {p: r1_reason for p in PROTOCOLS}, **evals}
+        texts = {GT: texts.pop(GT), R1: r1_reason, **texts}
         notes.append(r1_reason)
     notes += _notes(args, evals, texts, w, sets)
     times = Table(["step", "seconds", "status"])
@@ -278,7 +302,7 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
 
 def _notes(args, evals: dict, texts: dict, w: Path, sets: dict) -> list[str]:
     """What the rows are: raw vs refined motion, the evaluator, the data's hand sets."""
-    out = [f"R1 / R3 / R4 rows: the raw model output (hoflow sample --no-refine); {REFINED}: "
+    out = [f"R1-R4 rows: the raw model output (hoflow sample --no-refine); {REFINED}: "
            "the same checkpoint and seed sampled with hoflow sample's default refinement "
            "(default RefineConfig), i.e. the raw R4 samples refined",
            refinement_note(evals)]
@@ -313,6 +337,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=2, help="synth worker processes (2)")
     p.add_argument("--threads", type=int, default=None, help="OMP threads of each step")
     p.add_argument("--no-r1", action="store_true", help="skip the pose-space R1 row")
+    p.add_argument("--no-r2", action="store_true", help="skip the R2 row (LatentHOI's "
+                   "representation: per-frame pose VAE + explicit global motion)")
     p.add_argument("--hands", default="mix", choices=("mix", "right", "left", "both"),
                    help="hoflow data synth --hands (default mix: the two-hand mix)")
     p.add_argument("--evaluator", default="synthetic",

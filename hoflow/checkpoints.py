@@ -27,13 +27,18 @@ Layout (all keys optional except ``format``, ``format_version``, ``kind``, ``con
                                        lists (D,), "vae": the VAE's config above or None
                                        (pose tokens), "hands": [...], "fps", "frames",
                                        "hand_presence": "predicted" (only then; absent =
-                                       "fixed")}
+                                       "fixed"), "pose_vae": {"config": PoseVAEConfig
+                                       dict, "hand"} (only R2, LatentHOI's tokens),
+                                       "few_step": FewStepConfig dict (only with a
+                                       distilled few-step head)}
     train_config    TrainConfig dict (runs)
     model           state_dict
     ema             state_dict of the EMA weights (or absent)
     ema_state, optimizer, step, world_size, rng (runs)
     extra           dict: "data", "vae_checkpoint" (runs), "source", "card" (bundles) and,
                     for flow runs and bundles, "vae_state": the frozen VAE's state_dict
+                    (R2: "pose_vae_state", the per-frame hand-pose VAE's; a few-step
+                    head: "few_step_state", its state_dict)
 """
 
 from __future__ import annotations
@@ -251,10 +256,18 @@ class GeneratorCheckpoint:
     source: str | None = None                # the flow run a bundle was packed from
     card: dict = field(default_factory=dict)  # model card entries of a bundle
     hand_presence: str = "fixed"             # 'fixed' | 'predicted' (see the class docstring)
+    # the distilled few-step head (``hoflow train distill``): {"config": FewStepConfig dict,
+    # "weights": state_dict of a FewStepHead}; None: the multi-step ODE head only
+    few_step: dict | None = None
+    # R2 (variant 'latenthoi'): the frozen per-frame hand-pose VAE of the finger latents,
+    # {"config": PoseVAEConfig dict, "hand": kind, "weights": state_dict}; None otherwise
+    pose_vae: dict | None = None
 
     @property
     def hand(self) -> str:
         """The hand model kind of the generated motion ('builtin' without a VAE)."""
+        if self.vae is None and self.pose_vae is not None:
+            return self.pose_vae.get("hand", "builtin")
         return self.vae.hand if self.vae is not None else "builtin"
 
     def config_dict(self) -> dict:
@@ -264,7 +277,10 @@ class GeneratorCheckpoint:
                 "vae": self.vae.config_dict() if self.vae is not None else None,
                 "hands": list(self.hands), "fps": self.fps, "frames": self.frames,
                 **({"hand_presence": self.hand_presence}
-                   if self.hand_presence != "fixed" else {})}   # old layout kept for "fixed"
+                   if self.hand_presence != "fixed" else {}),   # old layout kept for "fixed"
+                **({"few_step": dict(self.few_step["config"])} if self.few_step else {}),
+                **({"pose_vae": {k: v for k, v in self.pose_vae.items() if k != "weights"}}
+                   if self.pose_vae is not None else {})}
 
     def run_extra(self, **provenance: Any) -> dict:
         """The ``extra`` entry of a flow run: ``provenance`` (e.g. ``data``, ``vae_checkpoint``)
@@ -272,6 +288,10 @@ class GeneratorCheckpoint:
         extra = dict(provenance)
         if self.vae is not None and self.vae.weights is not None:
             extra["vae_state"] = self.vae.weights
+        if self.few_step and self.few_step.get("weights") is not None:
+            extra["few_step_state"] = self.few_step["weights"]
+        if self.pose_vae is not None and self.pose_vae.get("weights") is not None:
+            extra["pose_vae_state"] = self.pose_vae["weights"]
         return extra
 
     def save(self, path: str | Path, half: bool = False) -> Path:
@@ -280,6 +300,10 @@ class GeneratorCheckpoint:
         extra: dict[str, Any] = {}
         if self.vae is not None:
             extra["vae_state"] = conv(self.vae.weights)
+        if self.few_step:
+            extra["few_step_state"] = conv(self.few_step["weights"])
+        if self.pose_vae is not None:
+            extra["pose_vae_state"] = conv(self.pose_vae["weights"])
         extra.update(source=self.source, card=dict(self.card))
         return RunCheckpoint(kind="pipeline", config=self.config_dict(),
                              model=conv(self.flow_weights), step=self.step,
@@ -302,6 +326,16 @@ class GeneratorCheckpoint:
                 raise InputError(src, "extra.vae_state", "the frozen VAE's weights",
                                  got="none")
             vae = VAECheckpoint.from_config_dict(conf["vae"], src, weights)
+        pose_vae = None
+        if conf.get("pose_vae"):   # R2 (LatentHOI's tokens): the per-frame hand-pose VAE
+            from hoflow.config.pose_vae import PoseVAEConfig
+
+            PoseVAEConfig.from_dict((conf["pose_vae"] or {}).get("config"),
+                                    f"{src} config.pose_vae")
+            if run.extra.get("pose_vae_state") is None:
+                raise InputError(src, "extra.pose_vae_state", "the frozen pose VAE's weights",
+                                 got="none")
+            pose_vae = {**conf["pose_vae"], "weights": run.extra["pose_vae_state"]}
         for key in ("token_mean", "token_std"):
             if key not in conf:
                 raise InputError(src, f"config.{key}", "the token statistics", got="none")
@@ -311,13 +345,23 @@ class GeneratorCheckpoint:
                                                        not flow_config.presence_head):
             raise InputError(src, "config.hand_presence", "'fixed', or 'predicted' with the "
                              "flow config's presence_head on", got=repr(presence))
+        few_step = None
+        if conf.get("few_step") is not None:
+            from hoflow.config.few_step import FewStepConfig
+
+            FewStepConfig.from_dict(conf["few_step"], f"{src} config.few_step")
+            weights = run.extra.get("few_step_state")
+            if weights is None:
+                raise InputError(src, "extra.few_step_state", "the few-step head's weights",
+                                 got="none")
+            few_step = {"config": dict(conf["few_step"]), "weights": weights}
         return cls(flow_config=flow_config,
                    flow_weights=run.weights(use_ema), token_mean=conf["token_mean"],
                    token_std=conf["token_std"], vae=vae,
                    hands=list(conf.get("hands", ["right"])), fps=float(conf.get("fps", 20.0)),
                    frames=conf.get("frames"), kind=run.kind, step=run.step,
                    source=run.extra.get("source"), card=dict(run.extra.get("card") or {}),
-                   hand_presence=presence)
+                   hand_presence=presence, few_step=few_step, pose_vae=pose_vae)
 
     @classmethod
     def from_file(cls, path: str | Path, use_ema: bool = True,
@@ -334,4 +378,8 @@ class GeneratorCheckpoint:
         """A copy that keeps the description and drops the state dicts (a loaded model holds
         its own copy of the weights)."""
         vae = None if self.vae is None else dataclasses.replace(self.vae, weights=None)
-        return dataclasses.replace(self, flow_weights={}, vae=vae)
+        few = None if not self.few_step else {"config": dict(self.few_step["config"]),
+                                              "weights": None}
+        pose_vae = None if self.pose_vae is None else {**self.pose_vae, "weights": None}
+        return dataclasses.replace(self, flow_weights={}, vae=vae, few_step=few,
+                                   pose_vae=pose_vae)

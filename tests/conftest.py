@@ -8,6 +8,9 @@ several times faster here and makes timings steady; subprocesses inherit it.
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# 'auto' precision resolves to fp32 in the suite: results must not depend on the CPU running
+# it (an AMX CI machine would otherwise sample in bf16); tests of the choice unset it
+os.environ.setdefault("HOFLOW_PRECISION", "fp32")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 

@@ -34,7 +34,9 @@ EXAMPLES = f"""examples:
   hoflow generate --text "lift the box with both hands" --object box.obj --hands both
 
 --steps is the number of unmasking iterations (the paper's 18); --ode-steps the flow-head
-ODE steps per iteration; both at least 1. Every sample is then refined (on by default): its
+ODE steps per iteration (with --solver distilled: the few-step head's steps, 1 / 2 / 4); both
+at least 1. A checkpoint with a distilled few-step head (the bundled one) uses it unless
+--solver, --ode-steps or another --cfg asks for the multi-step ODE head. Every sample is then refined (on by default): its
 hand poses are optimised against penetrating the object, missing contact while the object
 moves, hand-hand penetration and jitter, staying close to what the model generated
 (--refine-steps optimiser steps, default {REFINE_STEPS}; --no-refine: the raw model output). Each
@@ -60,7 +62,10 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
                    default=None, help="flow ODE steps per iteration, >= 1")
     p.add_argument("--cfg", type=arg_type(float_in, "--cfg", 0.0), default=None,
                    help="guidance weight >= 0 (default 1.5; 1 = no guidance)")
-    p.add_argument("--solver", choices=("euler", "midpoint", "heun", "dopri5"), default=None)
+    p.add_argument("--solver", choices=("distilled", "euler", "midpoint", "heun", "dopri5"),
+                   default=None, help="the flow head's sampler: distilled (the few-step head, "
+                   "default when the checkpoint has one and --cfg is its distilled weight) or "
+                   "an ODE solver of the multi-step head (the checkpoint's, default heun)")
     p.add_argument("--frames", type=arg_type(frames_value), default=None,
                    help="frames (multiple of 4; default 160)")
     p.add_argument("--checkpoint", default="small", help="'small' (bundled) or a checkpoint")
@@ -71,7 +76,11 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
                    help="hand model for the viewer and metrics")
     p.add_argument("--mano-dir", default=None)
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:N]")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 sampling")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16", "fp16"), default="auto",
+                   help="sampling precision: auto (default: bf16 only where it measures faster "
+                        "- CUDA, AMX / AVX512-BF16 CPUs, a cached probe elsewhere), fp32, "
+                        "bf16, fp16")
+    p.add_argument("--bf16", action="store_true", help="the same as --precision bf16")
     ref = p.add_mutually_exclusive_group()
     ref.add_argument("--no-refine", action="store_true",
                      help="write the raw model output (default: refine each sample against "
@@ -105,7 +114,8 @@ def output_options(args: argparse.Namespace) -> dict:
     options :func:`add_sampling_args` added (generate, demo and sample share them)."""
     return {"num_samples": args.num_samples, "seed": args.seed, "steps": args.steps,
             "ode_steps": args.ode_steps, "cfg": args.cfg, "solver": args.solver,
-            "frames": args.frames, "bf16": args.bf16, "force": args.force,
+            "frames": args.frames, "bf16": args.bf16, "precision": args.precision,
+            "force": args.force,
             "metrics": not args.no_metrics, "view": not args.no_view, "hand": args.hand,
             "mano_dir": args.mano_dir, "refine": refine_option(args), "hands": args.hands}
 

@@ -1,4 +1,5 @@
-"""``hoflow train vae|flow``: one training loop for CPU, one GPU or torchrun DDP."""
+"""``hoflow train vae|flow|evaluator|distill``: one training loop for CPU, one GPU or torchrun
+DDP."""
 
 from __future__ import annotations
 
@@ -12,11 +13,14 @@ EXAMPLES = """examples:
   hoflow train vae --data data/grab --init runs/vae_graspxl/last.pt --lr 1e-4 --out runs/vae_grab
   hoflow train vae --data data/store --out runs/vae --resume          # after a crash
   torchrun --nproc_per_node 4 -m hoflow train vae --data data/graspxl --preset paper --out runs/p
+  hoflow train pose-vae --data data/store --out runs/pose_vae          # R2's per-frame VAE
+  hoflow train flow --variant latenthoi --vae runs/pose_vae/last.pt --data data/store --out runs/r2
+  hoflow train distill --checkpoint runs/flow/last.pt --data data/store --out runs/distill
 """
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="stage", metavar="{vae,flow,evaluator}")
+    sub = parser.add_subparsers(dest="stage", metavar="{vae,flow,pose-vae,evaluator,distill}")
     v = sub.add_parser("vae", help="train the Inter-VAE", epilog=EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(v, "vae")
@@ -30,23 +34,42 @@ def configure(parser: argparse.ArgumentParser) -> None:
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_training_args(f, "flow")
     f.add_argument("--vae", default=None, help="the frozen VAE checkpoint (not for --variant "
-                   "pose)")
-    f.add_argument("--variant", choices=("mar", "parallel", "pose"), default="mar",
+                   "pose; for latenthoi: the pose VAE of `hoflow train pose-vae`)")
+    f.add_argument("--variant", choices=("mar", "parallel", "pose", "latenthoi"), default="mar",
                    help="mar = R4 full model; parallel = R3 (all tokens in one step); "
-                   "pose = R1 (pose-space tokens from `hoflow encode --pose`, no VAE)")
+                   "pose = R1 (pose-space tokens from `hoflow encode --pose`, no VAE); "
+                   "latenthoi = R2 (LatentHOI's representation: `hoflow encode` with a "
+                   "pose-VAE checkpoint)")
+    from hoflow.commands import train_pose_vae
+    pv = sub.add_parser("pose-vae", help="train R2's per-frame hand-pose VAE (LatentHOI's "
+                        "representation)", epilog=train_pose_vae.EXAMPLES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    train_pose_vae.configure(pv)
     from hoflow.commands import train_evaluator
     e = sub.add_parser("evaluator", help="train the text-motion evaluator (hoflow evaluate "
                        "--evaluator)", epilog=train_evaluator.EXAMPLES,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     train_evaluator.configure(e)
+    from hoflow.commands import train_distill
+    d = sub.add_parser("distill", help="distil a few-step flow head for a trained generator",
+                       epilog=train_distill.EXAMPLES,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    train_distill.configure(d)
 
 
 def run(args: argparse.Namespace) -> int:
     from hoflow.errors import InputError
 
     if args.stage is None:
-        print("usage: hoflow train {vae,flow,evaluator} ...  (see hoflow train --help)")
+        print("usage: hoflow train {vae,flow,pose-vae,evaluator,distill} ...  (see hoflow train "
+              "--help)")
         return 2
+    if args.stage == "distill":
+        from hoflow.commands.train_distill import run as run_distill
+        return run_distill(args)
+    if args.stage == "pose-vae":
+        from hoflow.commands.train_pose_vae import run as run_pose_vae
+        return run_pose_vae(args)
     if args.stage == "evaluator":
         from hoflow.commands.train_evaluator import run as run_evaluator
         return run_evaluator(args)
@@ -63,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
         from hoflow.training.flow import train_flow
 
         if args.vae is None and args.variant != "pose":
-            raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
+            raise InputError("--vae", None, "the frozen pose-VAE checkpoint of the R2 tokens"
+                             if args.variant == "latenthoi" else
+                             "the frozen VAE checkpoint of the latent tokens")
         if args.variant != "mar":
             over["variant"] = args.variant
         t = train_flow(args.data, args.vae, args.out, args.preset, train=train,

@@ -10,6 +10,9 @@ Variants (the paper's Table abl_fm, same code paths):
 * ``mar``      R4, the full model: masked autoregressive iterative unmasking.
 * ``parallel`` R3: every token masked in training, all tokens predicted in one step.
 * ``pose``     R1: no VAE; tokens are raw per-frame pose targets (4 frames per token).
+* ``latenthoi`` R2: LatentHOI's representation; per frame a per-frame pose VAE's latent of
+  the finger pose + the explicit global hand and object motion (4 frames per token;
+  :mod:`hoflow.models.latenthoi`). Trained and sampled like ``pose`` (masked autoregressive).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from hoflow.config.strict import check_positive, from_dict, replace_nested, to_d
 from hoflow.errors import InputError
 
 TEXT_DIMS = {"minilm": 384, "clip": 512, "hash": 64}
-VARIANTS = ("mar", "parallel", "pose")
+VARIANTS = ("mar", "parallel", "pose", "latenthoi")
 COND_NORMS = ("none", "layernorm")
 # The ODE solvers of :mod:`hoflow.sampling.ode` by name: the config checks a name without
 # importing the sampler (sampling sits above config); tests/test_config.py asserts they agree.
@@ -34,7 +37,7 @@ class FlowConfig:
     """Flow-stage sizes and training / sampling settings (see the module docstring)."""
 
     name: str = "small"
-    variant: str = "mar"              # 'mar' | 'parallel' | 'pose'
+    variant: str = "mar"              # 'mar' | 'parallel' | 'pose' | 'latenthoi'
     token_dim: int = 128              # 4 x 32 latents, or 4 frames x pose dims for 'pose'
     num_tokens: int = 40              # L = N / 4 (160 frames)
     # condition c = W_text e_text + W_bps e_bps

@@ -23,6 +23,9 @@ from the left slot, which holds the left hand's own (mirrored) object code.
 * **pose** (R1 of the paper's Table abl_fm, no VAE): token = 4 frames x [right ‖ left] x
   :data:`FRAME_DIM` (object target 9 + hand target 99), i.e. 864 numbers:
   :func:`pose_targets`, :func:`pose_tokens_from_frames`, :func:`decode_pose_tokens`.
+* **latenthoi** (R2, LatentHOI's representation): per frame a pose-VAE latent of the finger
+  pose + explicit global motion; :mod:`hoflow.models.latenthoi` (decoded through R1's pose
+  codec).
 
 Everything is in the VAE's scene frame (``object_relative='full'``: the object's frame-0 pose
 is the identity; 'translation': its frame-0 translation at the origin, world axes kept; the
@@ -231,8 +234,13 @@ def decode_pose_tokens(tokens: Tensor, hands: tuple[str, ...] = ("right",),
 
 def decode_motion(tokens: Tensor, vae=None, hands: tuple[str, ...] = ("right",),
                   presence: Tensor | None = None) -> dict:
-    """Either codec by what the generator has: latent tokens through ``vae``, or pose tokens
-    when ``vae`` is None (an R1 checkpoint); ``hands`` / ``presence`` as :func:`decode_tokens`."""
+    """The codec of what the generator has: latent tokens through ``vae``, pose tokens when
+    ``vae`` is None (an R1 checkpoint), R2 tokens when ``vae`` is the per-frame hand-pose VAE
+    (:class:`hoflow.models.pose_vae.PoseVAE`, which decodes them itself: a duck-typed
+    ``decode_motion``, so this module need not import it); ``hands`` / ``presence`` as
+    :func:`decode_tokens`."""
     if vae is None:
         return decode_pose_tokens(tokens, hands, presence)
+    if hasattr(vae, "decode_motion"):   # R2 (LatentHOI's representation)
+        return vae.decode_motion(tokens, hands, presence)
     return decode_tokens(vae, tokens, hands, presence)

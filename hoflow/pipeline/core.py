@@ -45,6 +45,7 @@ from hoflow.geometry.bps import bps_encode
 from hoflow.models.codec import SIDES, decode_motion
 from hoflow.models.flow.conditioning import get_text_encoder
 from hoflow.models.flow.mar import FlowModel
+from hoflow.models.pose_vae import pose_vae_of
 from hoflow.models.vae import build_vae
 from hoflow.pipeline.outputs import refine_config
 from hoflow.utils.checks import check_sampling
@@ -88,12 +89,16 @@ class Pipeline:
     """A trained flow model + its frozen Inter-VAE, ready to generate."""
 
     def __init__(self, flow: FlowModel, vae, checkpoint: GeneratorCheckpoint,
-                 device: torch.device, source: str = "checkpoint", mano_dir: str | None = None):
+                 device: torch.device, source: str = "checkpoint", mano_dir: str | None = None,
+                 few_step=None):
         """``flow`` / ``vae`` (None for pose tokens): loaded models on ``device``;
         ``checkpoint``: their description (token statistics, hands, fps; its weights are not
         kept); ``source``: the checkpoint path, recorded in each sequence's metadata;
-        ``mano_dir``: the MANO files, for a MANO checkpoint's refinement hand models."""
+        ``mano_dir``: the MANO files, for a MANO checkpoint's refinement hand models;
+        ``few_step``: the loaded few-step head (a :class:`~hoflow.models.flow.few_step.
+        FewStepHead`) when the checkpoint has one."""
         self.flow, self.vae, self.device = flow, vae, device
+        self.few_step = few_step
         self.checkpoint = checkpoint.without_weights()
         self.cfg: FlowConfig = flow.cfg
         self.mean = torch.tensor(checkpoint.token_mean, dtype=torch.float32, device=device)
@@ -110,11 +115,22 @@ class Pipeline:
         self._refine_hands: dict[str, object] = {}
 
     def sampler(self, precision: str = "fp32"):
-        """The fused fast sampling path (:class:`hoflow.sampling.FastSampler`), cached."""
+        """The fused fast sampling path (:class:`hoflow.sampling.FastSampler`, with the
+        few-step head when there is one) in ``precision`` ('fp32' | 'bf16' | 'fp16'), cached."""
         if precision not in self._samplers:
             from hoflow.sampling.sampler import FastSampler
-            self._samplers[precision] = FastSampler(self.flow, precision=precision)
+            self._samplers[precision] = FastSampler(self.flow, precision=precision,
+                                                    few_step=self.few_step)
         return self._samplers[precision]
+
+    def plan(self, solver: str | None = None, steps: int | None = None,
+             cfg: float | None = None, precision: str | None = "auto", bf16: bool = False):
+        """The :class:`~hoflow.pipeline.sampler_plan.SamplerPlan` a call with these options
+        runs (few-step or ODE head, precision; :mod:`hoflow.pipeline.sampler_plan`)."""
+        from hoflow.pipeline.sampler_plan import plan_sampler
+
+        return plan_sampler(self.cfg, self.checkpoint.few_step, solver=solver, steps=steps,
+                            cfg=cfg, precision=precision, bf16=bf16, device=self.device)
 
     # ------------------------------------------------------------------------ loading
     @classmethod
@@ -130,12 +146,19 @@ class Pipeline:
         dev = resolve_device(device)
         flow = FlowModel(ck.flow_config)
         flow.load_state_dict(ck.flow_weights)
-        vae = None
+        vae = pose_vae_of(ck, dev)   # R2 (latenthoi): the per-frame pose VAE; else None
         if ck.vae is not None:   # R1 (pose tokens) has no VAE
             vae = build_vae(ck.vae.config, ck.vae.hand, mano_dir)
             vae.load_state_dict(ck.vae.weights)
             vae = vae.to(dev).eval()
-        return cls(flow.to(dev).eval(), vae, ck, dev, source=str(path), mano_dir=mano_dir)
+        few_step = None
+        if ck.few_step:   # the distilled few-step head (``hoflow train distill``)
+            from hoflow.models.flow.few_step import FewStepHead
+            few_step = FewStepHead.from_teacher(flow.head)
+            few_step.load_state_dict(ck.few_step["weights"])
+            few_step = few_step.to(dev).eval()
+        return cls(flow.to(dev).eval(), vae, ck, dev, source=str(path), mano_dir=mano_dir,
+                   few_step=few_step)
 
     # ------------------------------------------------------------------------ inputs
     def prepare_object(self, mesh, name: str | None = None, scale: float | None = None,
@@ -165,7 +188,7 @@ class Pipeline:
                       solver: str | None = None, steps: int | None = None,
                       frames: int | None = None, hands: tuple[str, ...] | str | None = None,
                       bf16: bool = False, progress=None, max_batch: int = 64,
-                      refine=True) -> list[list[Sequence]]:
+                      refine=True, precision: str = "auto") -> list[list[Sequence]]:
         """Many (prompt, mesh) requests x K samples, batched.
 
         Sample k of request r uses the generator seeded ``seed + 1000·r + k``, so a sample
@@ -179,6 +202,10 @@ class Pipeline:
         it up; False returns the decoder's raw output (``metadata["refine"] = False``),
         bit-identical to hoflow before refinement existed for the same seed and settings.
 
+        ``solver`` / ``steps`` / ``cfg`` / ``precision``: see
+        :mod:`hoflow.pipeline.sampler_plan` (default: the few-step head when the checkpoint
+        has one, else its ODE solver; precision 'auto'; ``bf16=True`` is 'bf16').
+
         ``hands``: None / "auto" (default): the checkpoint's fixed hands, or for a model that
         predicts them each request's predicted set; "right" | "left" | "both" or a tuple of
         sides: those for every sample (sides the checkpoint cannot generate are refused).
@@ -186,14 +213,15 @@ class Pipeline:
         """
         cfg_refine = refine_config(refine)
         check_sampling(num_samples, seed, iterations, steps, cfg, frames)
+        plan = self.plan(solver, steps, cfg, precision, bf16)
         hands = hands_option(hands)
         if hands is not None and not set(hands) <= set(self.hands):
             raise InputError("--hands", None, "sides this checkpoint generates ("
                              + ", ".join(self.hands) + ")", got=", ".join(hands))
         if cfg_refine is not None:
             self.refine_hands(hands)   # a broken MANO file fails before sampling
-        results = self._sample_raw(requests, num_samples, seed, iterations, cfg, solver, steps,
-                                   frames, hands, bf16, progress, max_batch)
+        results = self._sample_raw(requests, num_samples, seed, iterations, plan, frames,
+                                   hands, progress, max_batch)
         if cfg_refine is None:
             return results
         flat = self.refine([s for row in results for s in row], cfg_refine, seed=seed)
@@ -250,8 +278,8 @@ class Pipeline:
         return [{**p, "source": source, "hands": tuple(h)} for p, h in zip(probs, sets)]
 
     @torch.no_grad()
-    def _sample_raw(self, requests, num_samples, seed, iterations, cfg, solver, steps, frames,
-                    hands, bf16, progress, max_batch) -> list[list[Sequence]]:
+    def _sample_raw(self, requests, num_samples, seed, iterations, plan, frames,
+                    hands, progress, max_batch) -> list[list[Sequence]]:
         """:meth:`generate_many` without refinement (the settings checked already)."""
         t0 = time.perf_counter()
         c = self.cfg
@@ -262,7 +290,7 @@ class Pipeline:
         e_bps = torch.from_numpy(bps_encode(np.stack([o.points for o in objs])))
         rows = [(r, k) for r in range(len(requests)) for k in range(num_samples)]
         chunks = [rows[i:i + max(1, max_batch)] for i in range(0, len(rows), max(1, max_batch))]
-        sampler = self.sampler("bf16" if bf16 else "fp32")
+        sampler = self.sampler(plan.precision)
         done_chunks = [0]
 
         def tick(done, total):  # one bar over every chunk's iterations
@@ -279,8 +307,8 @@ class Pipeline:
             dev = self.device
             out = sampler.sample(
                 e_text[idx].to(dev), e_bps[idx].to(dev),
-                iterations=iterations or c.iterations, cfg=c.cfg if cfg is None else cfg,
-                solver=solver or c.solver, steps=steps or c.ode_steps,
+                iterations=iterations or c.iterations, cfg=plan.cfg,
+                solver=plan.solver, steps=plan.steps, distilled=plan.distilled,
                 noise=torch.stack(noise), orders=torch.stack(orders), num_tokens=L,
                 progress=tick)
             parts.append(out.tokens.float())
@@ -310,10 +338,7 @@ class Pipeline:
                 object_pose=dec["object_pose"][i].cpu().numpy().astype(np.float32), hands=hp,
                 metadata={"generator": "hoflow", "checkpoint": self.source, "seed": seed,
                           "sample": k, "up_axis": "z",
-                          "sampler": {"iterations": iterations or c.iterations,
-                                      "cfg": c.cfg if cfg is None else cfg,
-                                      "solver": solver or c.solver,
-                                      "steps": steps or c.ode_steps},
+                          "sampler": plan.metadata(iterations or c.iterations),
                           "hand_presence": {**probs[r], "source": source},
                           "refine": False}))
         self.last_stats = GenerationStats(time.perf_counter() - t0, len(rows), head_rows)

@@ -160,7 +160,8 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
                   scale: float | None = None, names: list[str] | None = None,
                   keys: list[str] | None = None, force: bool = False, metrics: bool = True,
                   view: bool = True, hand: str = "builtin", mano_dir: str | None = None,
-                  progress: bool | None = None, refine=True, hands=None) -> GenerationRun:
+                  progress: bool | None = None, refine=True, hands=None,
+                  precision: str = "auto") -> GenerationRun:
     """Generate ``num_samples`` motions per request with ``pipe`` and write them into ``out``.
 
     Args:
@@ -168,7 +169,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
             ``generate_many`` and ``hands``).
         requests: (prompt, mesh path | ObjectInfo) pairs; paths are read in metres, times
             ``scale``.
-        seed, steps, ode_steps, cfg, solver, frames, bf16: the sampler settings of
+        seed, steps, ode_steps, cfg, solver, frames, bf16, precision: the sampler settings of
             :meth:`~hoflow.pipeline.Pipeline.generate_many` (``steps`` = unmasking iterations,
             ``ode_steps`` = flow-head ODE steps per iteration; None: the model's defaults).
         names: output stems (default: prompt slug + object name), made distinct with
@@ -209,7 +210,7 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
             raw = _sample(pipe, [(t, o) for (t, _), o in zip(requests, objs)], progress,
                           num_samples=num_samples, seed=seed, iterations=steps, cfg=cfg,
                           solver=solver, steps=ode_steps, frames=frames, bf16=bf16,
-                          refine=False, hands=hands)
+                          refine=False, hands=hands, precision=precision)
         run = GenerationRun([], time.perf_counter() - t0)
         seqs = raw
         if rcfg is not None:

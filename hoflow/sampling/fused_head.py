@@ -132,10 +132,14 @@ class FusedHeadVelocity(nn.Module):
         w = self.mod_w if key == "mod" else getattr(self, f"w_{key}")
         return F.linear(x, w, bias)
 
-    def forward(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
-        """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32."""
+    def forward(self, x: Tensor, tau: Tensor, cond: Tensor,
+                extra: Tensor | None = None) -> Tensor:
+        """x (N, D) fp32 at flow time tau (N,), cond (N, C) -> velocity (N, D) fp32;
+        ``extra`` (N or 1, W): added to y, as in ``FlowHead.velocity``."""
         # every _linear casts its input to the layer's stored dtype (FP32_LAYERS: fp32)
         y = self._time_features(tau) + self._cond_features(cond)
+        if extra is not None:
+            y = y + extra.float()
         mods = self._linear(F.silu(y), "mod")                          # (N, depth*3W + 2W)
         W = self.width
         # the residual stream and the norms stay fp32; only the matmuls run low precision
@@ -148,3 +152,31 @@ class FusedHeadVelocity(nn.Module):
         shift, scale = mods[:, 3 * W * len(self.head.blocks):].chunk(2, dim=-1)
         u = modulate(F.layer_norm(h, (W,), eps=self.head.final_norm.eps), shift, scale)
         return self._linear(u, "out").to(x.dtype)
+
+
+class FusedFewStep(nn.Module):
+    """The few-step head's jumps (:class:`hoflow.models.flow.few_step.FewStepHead`) with the
+    teacher-shaped network evaluated by :class:`FusedHeadVelocity` (fused modulations,
+    optional bf16, prepacked weights) and the step embedding computed once per step size.
+
+    ``forward(x0 (N, D), cond (N, C), steps) -> x1 (N, D)``; rebuild after weight changes."""
+
+    def __init__(self, student, weight_dtype: torch.dtype | None = None, prepack: bool = False):
+        super().__init__()
+        self.student = student
+        self.velocity = FusedHeadVelocity(student.net, weight_dtype, prepack=prepack)
+        self._steps: dict[float, Tensor] = {}
+
+    def _step_features(self, d: Tensor) -> Tensor:
+        key = float(d[0])
+        if key not in self._steps:
+            with torch.autocast(d.device.type, enabled=False):
+                self._steps[key] = self.student.step_embedding(d[:1].float()).float()
+        return self._steps[key]
+
+    def forward(self, x0: Tensor, cond: Tensor, steps: int) -> Tensor:
+        """Noise x0 (N, D) -> x1 (N, D) in ``steps`` jumps given cond (N, C)."""
+        from hoflow.models.flow.few_step import jump
+
+        return jump(lambda x, t, d: self.velocity(x, t, cond, extra=self._step_features(d)),
+                    x0, steps)

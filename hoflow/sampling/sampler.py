@@ -33,7 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from hoflow.errors import InputError
-from hoflow.sampling.fused_head import PRECISIONS, FusedHeadVelocity
+from hoflow.sampling.fused_head import PRECISIONS, FusedFewStep, FusedHeadVelocity
 from hoflow.sampling.ode import integrate
 from hoflow.sampling.schedule import guidance_weights, mask_counts, random_orders
 
@@ -55,7 +55,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
                   orders: Tensor | None = None, finalised_only: bool = True,
                   cfg_schedule: str = "constant", num_tokens: int | None = None,
                   progress=None, counts: list[int] | None = None,
-                  velocity=None, guide=None) -> SampleOutput:
+                  velocity=None, guide=None, flow_map=None) -> SampleOutput:
     """Generate token sequences for B conditions.
 
     Args:
@@ -76,6 +76,11 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
             returned values replace the final tokens (the others are kept) and are what the
             following iterations see (e.g. :class:`hoflow.sampling.guidance.PenetrationGuide`).
             None (default): no call, the result bit-identical to sampling without the hook.
+        flow_map: optional few-step head ``callable(x0 (N, D), cond (N, C), steps) -> x1``
+            (:class:`hoflow.models.flow.few_step.FewStepHead` ``.sample`` or its fused
+            :class:`~hoflow.sampling.fused_head.FusedFewStep`), distilled *with* guidance:
+            the backbone then runs on the conditional rows only, ``cfg`` / ``solver`` are
+            not used (the weight is the distilled one) and ``steps`` is the student's.
     """
     cfgm = model.cfg
     head_velocity = model.head.velocity if velocity is None else velocity
@@ -90,7 +95,7 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         orders = random_orders(B, L, generator)
     noise, orders = noise.to(dev, dtype), orders.to(dev)
     e_text, e_bps = e_text.to(dtype), e_bps.to(dtype)
-    use_cfg = cfg != 1.0 or cfg_schedule != "constant"
+    use_cfg = flow_map is None and (cfg != 1.0 or cfg_schedule != "constant")
     if use_cfg:
         e_text_in, e_bps_in = torch.cat([e_text, e_text]), torch.cat([e_bps, e_bps])
         drop = torch.cat([torch.zeros(B, dtype=torch.bool, device=dev),
@@ -121,7 +126,10 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         h = H[:B].gather(1, gidx).reshape(B * k, -1)
         x0 = noise.gather(1, pos[..., None].expand(B, k, D)).reshape(B * k, D)
         w = weights[it]
-        if use_cfg:
+        if flow_map is not None:   # guidance distilled into the student: no ODE, no CFG rows
+            x1 = flow_map(x0, h, steps).reshape(B, k, D)
+            head_rows += steps * x0.shape[0]
+        elif use_cfg:
             hu = H[B:].gather(1, gidx).reshape(B * k, -1)
             hh = torch.cat([h, hu])
 
@@ -132,9 +140,10 @@ def sample_tokens(model, e_text: Tensor, e_bps: Tensor, *, iterations: int = 18,
         else:
             def vel(x: Tensor, tau: Tensor, h=h) -> Tensor:
                 return head_velocity(x, tau, h)
-        res = integrate(vel, x0, steps=steps, solver=solver)
-        head_rows += res.nfe * x0.shape[0] * (2 if use_cfg else 1)
-        x1 = res.x.reshape(B, k, D)
+        if flow_map is None:
+            res = integrate(vel, x0, steps=steps, solver=solver)
+            head_rows += res.nfe * x0.shape[0] * (2 if use_cfg else 1)
+            x1 = res.x.reshape(B, k, D)
         # keep only the finalised ones (the last n_cur - n_next of the slice)
         fin = pos[:, k - (n_cur - n_next):]
         tokens.scatter_(1, fin[..., None].expand(-1, -1, D), x1[:, k - (n_cur - n_next):])
@@ -156,12 +165,15 @@ class FastSampler:
         precision: 'fp32' | 'bf16' | 'fp16' (autocast dtype of the backbone and the head's
             large matmuls; the ODE state, the CFG mix and the tokens stay fp32).
         prepack: oneDNN-prepacked head weights (default: on CPU).
+        few_step: optional distilled :class:`~hoflow.models.flow.few_step.FewStepHead`;
+            ``sample(..., distilled=True)`` then runs it (fused) instead of the ODE head.
 
     Build it once per model and precision (it holds the fused head's weight copy) and call
     :meth:`sample` repeatedly; rebuild it after the model's weights change.
     """
 
-    def __init__(self, model: nn.Module, *, precision: str = "bf16", prepack: bool | None = None):
+    def __init__(self, model: nn.Module, *, precision: str = "bf16", prepack: bool | None = None,
+                 few_step: nn.Module | None = None):
         if precision not in PRECISIONS:
             raise InputError("--precision", None, f"one of {sorted(PRECISIONS)}",
                              got=repr(precision))
@@ -171,6 +183,9 @@ class FastSampler:
         if prepack is None:
             prepack = self.device.type == "cpu"
         self.fused_head = FusedHeadVelocity(model.head, self.dtype, prepack=prepack)
+        self.few_step = None
+        if few_step is not None:
+            self.few_step = FusedFewStep(few_step.eval(), self.dtype, prepack=prepack)
 
     def autocast(self):
         """The autocast region the sampler runs in (disabled for fp32)."""
@@ -178,8 +193,15 @@ class FastSampler:
                               enabled=self.dtype is not None)
 
     @torch.no_grad()
-    def sample(self, e_text: Tensor, e_bps: Tensor, **kwargs) -> SampleOutput:
-        """Same keyword arguments as :func:`sample_tokens`; tokens come back in fp32."""
+    def sample(self, e_text: Tensor, e_bps: Tensor, distilled: bool = False,
+               **kwargs) -> SampleOutput:
+        """Same keyword arguments as :func:`sample_tokens`; tokens come back in fp32.
+        ``distilled``: the few-step head (``steps`` = its steps per iteration)."""
+        if distilled and self.few_step is None:
+            raise InputError("--solver", None, "a checkpoint with a few-step head "
+                             "(`hoflow train distill`) for 'distilled'", got="none in it")
+        if distilled:
+            kwargs["flow_map"] = self.few_step
         with self.autocast():
             out = sample_tokens(self.model, e_text, e_bps, velocity=self.fused_head, **kwargs)
         return SampleOutput(out.tokens.float(), out.head_rows, out.backbone_passes,

@@ -43,8 +43,10 @@ from hoflow.errors import InputError
 from hoflow.models.codec import SIDES, hand_slots
 from hoflow.models.flow.conditioning import get_text_encoder
 from hoflow.models.flow.mar import FlowModel
+from hoflow.training.latenthoi_tokens import LATENTHOI_FIELD, check_pose_vae
 from hoflow.training.loop import Trainer
 from hoflow.training.pose_tokens import POSE_FIELD, pose_token_info
+from hoflow.training.pose_vae import read_pose_vae
 from hoflow.training.runs import check_init, check_run_folder, note, seed_everything
 from hoflow.training.vae import TOKEN_FIELD
 
@@ -146,7 +148,9 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
     """Train (or resume / fine-tune) the flow model on a store's encoded ``train`` split.
 
     ``overrides={"variant": "pose"}`` trains R1 on pose tokens (``hoflow encode --pose``),
-    for which ``vae_checkpoint`` may be None."""
+    for which ``vae_checkpoint`` may be None; ``{"variant": "latenthoi"}`` trains R2 on
+    LatentHOI-style tokens (``hoflow encode`` with a pose-VAE checkpoint), ``vae_checkpoint``
+    then being that pose VAE (``hoflow train pose-vae``)."""
     train = (train or TrainConfig.for_stage(KIND)).validate()
     resumed = check_run_folder(out, KIND, train, resume=resume, force=force)
     check_init(init, (KIND, "pipeline"))   # fail now, not after the data and model are built
@@ -165,11 +169,15 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
     # --preset / --set checked now; the token shape is the store's, filled in below
     cfg = run_cfg or get_flow_config(preset, **overrides)
     pose = (run_cfg.variant if run_cfg else overrides.get("variant")) == "pose"
+    r2 = (run_cfg.variant if run_cfg else overrides.get("variant")) == "latenthoi"
     if vae_checkpoint is None and not pose:
-        raise InputError("--vae", None, "the frozen VAE checkpoint of the latent tokens")
+        raise InputError("--vae", None, "the frozen pose-VAE checkpoint of the R2 tokens" if r2
+                         else "the frozen VAE checkpoint of the latent tokens")
     store = Store(data)
-    field = POSE_FIELD if pose else TOKEN_FIELD
-    vae_ck = None if (pose and vae_checkpoint is None) else VAECheckpoint.from_file(
+    field = POSE_FIELD if pose else LATENTHOI_FIELD if r2 else TOKEN_FIELD
+    pose_vae = read_pose_vae(vae_checkpoint) if r2 else None   # R2: stored in the run, frozen
+    r2_info = check_pose_vae(store, pose_vae) if r2 else None
+    vae_ck = None if (pose and vae_checkpoint is None) or r2 else VAECheckpoint.from_file(
         vae_checkpoint)   # its EMA weights are stored in the run, frozen
     if len(store.split("train")) == 0:
         raise InputError(data, "train", "at least one training sequence", got="an empty split")
@@ -209,13 +217,14 @@ def train_flow(data: str | Path, vae_checkpoint: str | Path | None, out: str | P
         flow_config=cfg, flow_weights={}, token_mean=mean.tolist(), token_std=std.tolist(),
         vae=vae_ck, hands=list(SIDES) if predicted else present_hands(store),
         fps=float(store.split("train").batch([0], ["fps"])["fps"][0]), frames=store.frames,
-        kind=KIND, hand_presence="predicted" if predicted else "fixed")
+        kind=KIND, hand_presence="predicted" if predicted else "fixed", pose_vae=pose_vae)
     trainer = Trainer(model, lambda m, b: m(b), items, train, out, kind=KIND,
                       model_config=spec.config_dict(), init=init,
                       resume=False if resumed is None else resumed, force=force,
                       progress=progress, init_new=("presence.",),
                       extra=spec.run_extra(data=str(data), vae_checkpoint=str(vae_checkpoint),
                                            **({"pose_tokens": pose_token_info(store)} if pose
-                                              else {})))
+                                              else {}),
+                                           **({"latenthoi_tokens": r2_info} if r2 else {})))
     trainer.fit()
     return trainer

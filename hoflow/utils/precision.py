@@ -15,6 +15,8 @@
 The probe's answer is cached per machine in ``$HOFLOW_CACHE_DIR/precision.json`` (default
 ``~/.cache/hoflow``), keyed by CPU model, flags, torch version and thread count, so it runs
 once (about 0.2 s). 'fp32' / 'bf16' / 'fp16' are returned as given: the user's choice wins.
+The environment variable ``HOFLOW_PRECISION=fp32|bf16|fp16`` pins what 'auto' resolves to
+(the test suite pins fp32, so results do not depend on the CPU that runs it).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import torch
 from hoflow.errors import InputError
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+ENV_VAR = "HOFLOW_PRECISION"     # pins what 'auto' resolves to (the test suite: fp32)
 MIN_SPEEDUP = 1.15          # bf16 must beat fp32 by this factor to be chosen
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 PROBE_SHAPE = (16, 1024, 1024)   # rows x in x out: the flow head's linears at batch 1
@@ -136,6 +139,11 @@ def resolve_precision(precision: str = "auto", device: str | torch.device = "cpu
         raise InputError("--precision", None, " | ".join(PRECISIONS), got=repr(precision))
     if precision != "auto":
         return PrecisionChoice(precision, "chosen by the user")
+    pinned = os.environ.get(ENV_VAR, "").strip()
+    if pinned:
+        if pinned not in PRECISIONS[1:]:
+            raise InputError(ENV_VAR, None, " | ".join(PRECISIONS[1:]), got=repr(pinned))
+        return PrecisionChoice(pinned, f"pinned by {ENV_VAR}")
     dev = torch.device(device)
     if dev.type == "cuda":
         ok = torch.cuda.is_bf16_supported()

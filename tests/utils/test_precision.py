@@ -12,6 +12,7 @@ from hoflow.utils import precision as P
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("HOFLOW_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv(P.ENV_VAR, raising=False)     # the suite pins 'auto' to fp32
     return tmp_path / "precision.json"
 
 
@@ -69,3 +70,14 @@ def test_probe_measures_flops_of_the_shape():
     for dt in (torch.float32, torch.bfloat16):
         r = P.probe_matmul(dt, shape=(4, 64, 64), min_seconds=0.001)
         assert 0 < r < 1e6
+
+
+def test_environment_pins_auto_but_not_an_explicit_choice(cache, monkeypatch):
+    calls = _fake_probe(monkeypatch, 10.0, 100.0)      # the probe would say bf16
+    monkeypatch.setenv(P.ENV_VAR, "fp32")
+    c = P.resolve_precision("auto", flags=frozenset())
+    assert (c.precision, calls) == ("fp32", []) and P.ENV_VAR in c.reason
+    assert P.resolve_precision("bf16").precision == "bf16"     # the user's choice still wins
+    monkeypatch.setenv(P.ENV_VAR, "int4")
+    with pytest.raises(InputError, match=P.ENV_VAR):
+        P.resolve_precision("auto")

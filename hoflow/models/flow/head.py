@@ -71,10 +71,16 @@ class FlowHead(nn.Module):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
 
-    def velocity(self, x: Tensor, tau: Tensor, cond: Tensor) -> Tensor:
-        """x (N, D) at flow time tau (N,) given cond (N, C) -> predicted velocity (N, D)."""
+    def velocity(self, x: Tensor, tau: Tensor, cond: Tensor,
+                 extra: Tensor | None = None) -> Tensor:
+        """x (N, D) at flow time tau (N,) given cond (N, C) -> predicted velocity (N, D).
+
+        ``extra``: an optional (N, W) or (1, W) embedding added to the time + condition
+        embedding y (the few-step head's step size, :mod:`hoflow.models.flow.few_step`)."""
         y = self.time_mlp(timestep_embedding(tau, self.time_embed).to(x.dtype)) + \
             self.cond_proj(cond)
+        if extra is not None:
+            y = y + extra
         h = self.in_proj(x)
         for blk in self.blocks:
             h = blk(h, y)
