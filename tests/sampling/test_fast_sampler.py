@@ -107,7 +107,9 @@ def test_prepacked_head_matches_plain_linears():
         plain = FusedHeadVelocity(m.head, dt, prepack=False)(x, tau, cond)
         packed_head = FusedHeadVelocity(m.head, dt, prepack=True)
         if not packed_head.prepacked:
-            pytest.skip("no oneDNN linear prepacking in this torch build")
+            if dt is None:
+                pytest.skip("no oneDNN linear prepacking in this torch build")
+            continue      # bf16 prepacking needs a CPU with bf16 support (not AVX2-only ones)
         torch.testing.assert_close(packed_head(x, tau, cond), plain, rtol=1e-4, atol=1e-4)
 
 
