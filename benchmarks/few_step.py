@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
 import torch
@@ -54,13 +53,11 @@ def diversity(pipe, pairs, k: int, opts: dict) -> float:
 
 
 def quality(args, variants) -> Table:
-    from benchmarks.flow_curves import spread
+    from benchmarks.flow_curves import sample_and_score, spread
     from benchmarks.guidance_sweep import physical
     from benchmarks.hand_sets import hand_set_name, store_truth
-    from hoflow.evaluator.evaluate import (Evaluator, MotionItem, evaluate_text_motion,
-                                           read_motions)
-    from hoflow.evaluator.features import motion_features
-    from hoflow.evaluator.labels import hand_set, pair_intents
+    from hoflow.evaluator.evaluate import Evaluator, evaluate_text_motion, read_motions
+    from hoflow.evaluator.labels import pair_intents
     from hoflow.pipeline import Pipeline
 
     ev = Evaluator.load(args.evaluator)
@@ -77,14 +74,9 @@ def quality(args, variants) -> Table:
            fmt(100 * gt["R_precision_top3"]), fmt(100 * gt["action_accuracy"]), "-", "100",
            "-", "-", "-", "-", "-", "-"])
     for label, opts in variants:
-        t0 = time.perf_counter()
-        seqs = [r[0] for r in pipe.generate_many(pairs, num_samples=1, seed=0, refine=False,
-                                                 **opts)]
-        sec = (time.perf_counter() - t0) / len(pairs)
-        items = [MotionItem(motion_features(s, ev.frame_step), s.text, intents[i],
-                            f"{s.object.name} | {s.text}", hand_set(s), str(j))
-                 for j, (s, i) in enumerate(zip(seqs, idx))]
-        rep = evaluate_text_motion(ev, items, reference=reference)
+        seqs, rep = sample_and_score(pipe, pairs, [intents[i] for i in idx], ev, reference,
+                                     **opts)
+        sec = pipe.last_stats.seconds / len(pairs)      # sampling + decoding, not scoring
         match = np.mean([hand_set_name(s.hands) == truth[i]["truth"] for s, i in zip(seqs, idx)])
         ph = physical(seqs, args.iv_samples)
         sd = diversity(pipe, pairs[:args.sd_pairs], args.sd_samples, opts)

@@ -92,15 +92,16 @@ def spread(n_total: int, n: int) -> np.ndarray:
 
 
 def sample_and_score(pipe, pairs: list, intents: list, ev, reference, cfg_scale=None,
-                     seed: int = 0) -> tuple[list, dict]:
+                     seed: int = 0, **sampler) -> tuple[list, dict]:
     """One raw sample (no refinement) per (prompt, object) pair -> (sequences, the
-    evaluator's report of them, :func:`hoflow.evaluator.evaluate.evaluate_text_motion`)."""
+    evaluator's report of them, :func:`hoflow.evaluator.evaluate.evaluate_text_motion`);
+    ``sampler``: more ``generate_many`` options (e.g. ``solver``, ``steps``)."""
     from hoflow.evaluator.evaluate import MotionItem, evaluate_text_motion
     from hoflow.evaluator.features import motion_features
     from hoflow.evaluator.labels import hand_set
 
     seqs = [s[0] for s in pipe.generate_many(pairs, num_samples=1, seed=seed, cfg=cfg_scale,
-                                             refine=False)]
+                                             refine=False, **sampler)]
     items = [MotionItem(motion_features(s, ev.frame_step), s.text, intent,
                         f"{s.object.name} | {s.text}", hand_set(s), str(i))
              for i, (s, intent) in enumerate(zip(seqs, intents))]

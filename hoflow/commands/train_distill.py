@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
                          "head", got=args.init)
     fs = apply_overrides(FewStepConfig(), parse_overrides(args.set), "--set")
     train = default_train_config(**{k: getattr(args, k) for k in _HELP}).validate()
+    from hoflow.commands.generate import BUNDLED_NAMES
+
     path = args.checkpoint
-    if path in ("small",):
+    if path in BUNDLED_NAMES:
         from hoflow.pipeline.core import bundled_checkpoint
         path = bundled_checkpoint(path)
     t = train_distill(path, args.data, args.out, train=train, few_step=fs, resume=args.resume,
