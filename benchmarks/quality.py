@@ -3,6 +3,8 @@
     python -m benchmarks.quality --workdir runs/quality            # ~80 min on 2 quiet cores
     python -m benchmarks.quality --quick --workdir /tmp/q          # smoke run, a few minutes
     python -m benchmarks.quality --workdir runs/quality --reuse    # skip finished steps
+    python -m benchmarks.quality --workdir runs/q2 --store data/store --vae runs/vae/last.pt
+                                                # flow rows only, on your store and Inter-VAE
 
 (Full budget: 67 min measured before the R4 + refine and text-motion steps were added; they
 add an estimated 5 min, the R2 row an estimated 8 min: its pose VAE at ~0.16 s/step (batch
@@ -18,7 +20,9 @@ Steps (each a ``hoflow`` CLI call in a subprocess, logged to WORKDIR/logs/STEP.l
    (``--variant parallel``, sampled with 1 iteration); R1 (``--variant pose`` on
    ``hoflow encode --pose`` tokens) when that path exists — otherwise the table says so;
    R2 (LatentHOI's representation: ``hoflow train pose-vae`` -> ``hoflow encode`` with the
-   pose VAE -> ``--variant latenthoi``), trained and sampled like R1 (same flow budget)
+   pose VAE -> ``--variant latenthoi``), trained and sampled like R1 (same flow budget).
+   R1-R3 are non-autoregressive as in the paper's table (``--set autoregressive=false``:
+   every token masked in training, one sampling iteration); R4 is the only "Auto-reg." row
 4. ``hoflow sample --no-refine`` on the held-out test pairs (R1-R4 rows: the raw model
    output, as the paper compares models), and the "R4 + refine" row: ``hoflow sample`` with
    its default refinement, same seed, so those are the raw R4 samples refined
@@ -40,10 +44,8 @@ evaluation JSON); without it an existing WORKDIR is refused unless ``--force``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -51,16 +53,20 @@ from pathlib import Path
 from benchmarks.common import Table, command_line, fmt, machine_info, render_report, \
     save_report
 from benchmarks.quality_r2 import R1, R2, insert_row, prepare_r2
+from benchmarks.quality_steps import Runner, StepFailed, sample_args, train_args, \
+    write_ground_truth
 from benchmarks.quality_tables import PROTOCOLS, data_hands_note, hand_match, intent_table, \
     paper_table, refinement_note, store_hand_sets, text_table, vae_table
 from hoflow.errors import HoflowError, InputError
-from hoflow.utils.io import atomic_write_text
 
-__all__ = ["BUDGETS", "Runner", "StepFailed", "hand_match", "store_hand_sets", "paper_table",
-           "vae_table", "text_table", "intent_table", "run_protocol", "main"]
+__all__ = ["BUDGETS", "Runner", "StepFailed", "train_args", "sample_args", "hand_match",
+           "store_hand_sets", "paper_table", "vae_table", "text_table", "intent_table",
+           "run_protocol", "main"]
 
 GT = "ground truth (synthetic test)"
 REFINED = "R4 + refine"
+# the paper's R1 and R2 are non-autoregressive (Table abl_fm's "Auto-reg." column)
+NON_AR = {v: ["--set", "autoregressive=false"] for v in ("pose", "latenthoi")}
 EVALUATOR_SEED = 1001   # the bundled 'synthetic' evaluator's data seed (MODEL_CARD.md)
 
 # budgets: full (67 min measured on a quiet 2-core CPU, benchmarks/results/quality.md: the small
@@ -84,84 +90,6 @@ BUDGETS = {
 }
 
 
-class StepFailed(HoflowError):
-    pass
-
-
-class Runner:
-    """Runs ``hoflow`` CLI steps with logs, timing and --reuse.
-
-    Each finished step's wall time is kept in WORKDIR/logs/times.json, so a ``--reuse`` run
-    reports a reused step with the time it took when it ran (not 0)."""
-
-    def __init__(self, work: Path, reuse: bool, env: dict):
-        self.work, self.reuse, self.env = work, reuse, env
-        self.logs = work / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.record_path = self.logs / "times.json"
-        self.record: dict[str, float] = {}
-        if reuse and self.record_path.exists():
-            self.record = json.loads(self.record_path.read_text())
-        self.times: list[tuple[str, float | None, str]] = []
-
-    def step(self, name: str, args: list[str], done: Path | None = None) -> None:
-        """Run ``python -m hoflow ARGS`` unless ``--reuse`` and ``done`` exists."""
-        if self.reuse and done is not None and done.exists():
-            print(f"[{name}] reused {done}", flush=True)
-            earlier = self.record.get(name)
-            self.times.append((name, earlier, "reused" + ("" if earlier is None else
-                                                          " (its time when it ran)")))
-            return
-        print(f"[{name}] hoflow {' '.join(args)}", flush=True)
-        t0 = time.perf_counter()
-        log = self.logs / f"{name}.log"
-        with open(log, "w") as f:
-            rc = subprocess.call([sys.executable, "-m", "hoflow", *args], stdout=f,
-                                 stderr=subprocess.STDOUT, env=self.env)
-        dt = time.perf_counter() - t0
-        self.times.append((name, dt, "ok" if rc == 0 else f"exit {rc}"))
-        if rc != 0:
-            tail = log.read_text(errors="replace").strip().splitlines()[-3:]
-            raise StepFailed(f"step {name} failed (exit {rc}, log {log}): " + " | ".join(tail))
-        self.record[name] = round(dt, 2)
-        atomic_write_text(self.record_path, json.dumps(self.record, indent=1) + "\n")
-        print(f"[{name}] {dt:.1f} s", flush=True)
-
-    def total_seconds(self) -> float | None:
-        """Sum of every step's own time (reused ones as timed when they ran), if all known."""
-        ts = [t for _, t, _ in self.times]
-        return None if any(t is None for t in ts) else float(sum(ts))
-
-
-def _train_args(steps: int, batch: int, lr: tuple, out: Path, seed: int) -> list[str]:
-    """CLI flags of one training step; ``lr`` = (peak lr, final lr, warm-up steps, EMA decay)."""
-    peak, final, warmup, ema = lr
-    return ["--max-steps", str(steps), "--batch-size", str(batch), "--lr", str(peak),
-            "--min-lr", str(final), "--warmup", str(warmup), "--ema", str(ema),
-            "--ckpt-every", str(steps), "--log-every", str(max(1, steps // 20)),
-            "--seed", str(seed), "--out", str(out), "--no-progress", "--force"]
-
-
-def write_ground_truth(store: Path, out: Path, split: str = "test",
-                       max_pairs: int | None = None) -> int:
-    """The test split's sequences as motion files (ground-truth row of the table)."""
-    from hoflow.data.store import Store
-
-    out.mkdir(parents=True, exist_ok=True)
-    sp = Store(store).split(split)
-    n = len(sp)
-    for i in range(n):
-        sp.sequence(i).save(out / f"gt_{i:04d}.npz")
-    return n
-
-
-def _sample_args(ckpt: Path, store: Path, out: Path, b: dict, seed: int,
-                 extra: list[str]) -> list[str]:
-    pairs = [] if b["max_pairs"] is None else ["--max-pairs", str(b["max_pairs"])]
-    return ["sample", "--checkpoint", str(ckpt), "--data", str(store), "--split", "test",
-            "--num-samples", str(b["num_samples"]), "--seed", str(seed), "--out", str(out),
-            "--no-view", "--no-metrics", "--force", *pairs, *extra]
-
 def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
     """Every step of the protocol (module docstring) into WORKDIR; returns the report's
     (heading, table) sections and its notes."""
@@ -171,6 +99,26 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
         env.update(OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
     r = Runner(w, args.reuse, env)
     synth, store = w / "synth", w / "store"
+    dev = ["--device", args.device]
+    if args.store:      # the user's store, copied: the encode steps write tokens into it
+        if not (store / "store.json").exists():
+            shutil.rmtree(store, ignore_errors=True)
+            shutil.copytree(args.store, store)
+    else:
+        _make_store(r, args, b, synth, store)
+    if args.vae:        # the user's Inter-VAE: only the flow rows are trained
+        vae = Path(args.vae)
+    else:
+        r.step("train_vae", ["train", "vae", "--data", str(store), "--preset", b["vae_preset"],
+                             *dev, *train_args(b["vae_steps"], b["batch"], b["vae_lr"],
+                                                w / "vae", args.seed)],
+               done=w / "vae" / "last.pt")
+        vae = w / "vae" / "last.pt"
+    return _flow_rows(r, args, b, w, store, vae, dev)
+
+
+def _make_store(r: Runner, args, b: dict, synth: Path, store: Path) -> None:
+    """Steps 1: the synthetic data and its store (held-out objects for the test split)."""
     r.step("synth", ["data", "synth", "--out", str(synth), "--num-objects", str(b["num_objects"]),
                      "--per-object", str(b["per_object"]), "--seed", str(args.seed),
                      "--frames", str(b["frames"]), "--hands", args.hands,
@@ -180,12 +128,11 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                        "--out", str(store), "--frames", str(b["frames"]),
                        "--held-out-objects", str(b["held_out"]), "--force"],
            done=store / "store.json")
-    dev = ["--device", args.device]
-    r.step("train_vae", ["train", "vae", "--data", str(store), "--preset", b["vae_preset"],
-                         *dev, *_train_args(b["vae_steps"], b["batch"], b["vae_lr"], w / "vae",
-                                      args.seed)],
-           done=w / "vae" / "last.pt")
-    vae = w / "vae" / "last.pt"
+
+
+def _flow_rows(r: Runner, args, b: dict, w: Path, store: Path, vae: Path,
+               dev: list[str]) -> tuple[list, list[str]]:
+    """Steps 2 (the VAE's evaluation) to 6 on ``store`` with the Inter-VAE ``vae``."""
     r.step("evaluate_vae", ["evaluate-vae", "--checkpoint", str(vae), "--data", str(store),
                             "--out", str(w / "vae_eval.json"), "--force", *dev],
            done=w / "vae_eval.json")
@@ -193,9 +140,12 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                       "--no-progress", *dev], done=w / "encoded.ok")
     (w / "encoded.ok").write_text("tokens written\n")
     notes: list[str] = []
-    # method -> (variant, tag, extra sample flags); every model row is the raw model output
+    # method -> (variant, tag, extra sample flags); every model row is the raw model output.
+    # R1-R3 are the paper's non-autoregressive rows: one sampling iteration (R1 and R2 train
+    # with autoregressive=false, see NON_AR; 'parallel' implies it)
+    one = ["--steps", "1"]
     runs = {"R4 (full model)": ("mar", "r4", []),
-            "R3 (parallel latents)": ("parallel", "r3", ["--steps", "1"])}
+            "R3 (parallel latents)": ("parallel", "r3", one)}
     if args.no_r1:
         r1_reason = "R1: not requested (--no-r1)"
     else:
@@ -204,16 +154,16 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             r.step("encode_pose", ["encode", "--pose", "--data", str(store), "--force",
                                    "--no-progress"], done=w / "encoded_pose.ok")
             (w / "encoded_pose.ok").write_text("pose tokens written\n")
-            runs = {R1: ("pose", "r1", []), **runs}
+            runs = {R1: ("pose", "r1", one), **runs}
         except StepFailed as e:
             r1_reason = f"R1: not available ({e})"
     pose_vae = w / "pose_vae" / "last.pt"
     r2_reason = "R2: not requested (--no-r2)" if args.no_r2 else prepare_r2(
-        r.step, StepFailed, store, pose_vae, b, dev, _train_args(
+        r.step, StepFailed, store, pose_vae, b, dev, train_args(
             b["pose_vae_steps"], b["pose_vae_batch"], b["pose_vae_lr"], pose_vae.parent,
             args.seed))
     if r2_reason is None:   # R2 sits after R1 (the paper's row order)
-        runs = {k: v for k, v in runs.items() if k == R1} | {R2: ("latenthoi", "r2", [])} | {
+        runs = {k: v for k, v in runs.items() if k == R1} | {R2: ("latenthoi", "r2", one)} | {
             k: v for k, v in runs.items() if k != R1}
     gt = w / "samples_gt"
     if not (args.reuse and gt.exists()):
@@ -227,11 +177,12 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
                 pose_vae if variant == "latenthoi" else vae)]
             r.step(f"train_flow_{tag}", ["train", "flow", "--data", str(store), *vae_arg,
                                          "--variant", variant, "--preset", b["flow_preset"], *dev,
-                                         *_train_args(b["flow_steps"], b["flow_batch"],
+                                         *NON_AR.get(variant, []),
+                                         *train_args(b["flow_steps"], b["flow_batch"],
                                                       b["flow_lr"], out, args.seed)],
                    done=out / "last.pt")
             samples = w / f"samples_{tag}"
-            r.step(f"sample_{tag}", _sample_args(out / "last.pt", store, samples, b, args.seed,
+            r.step(f"sample_{tag}", sample_args(out / "last.pt", store, samples, b, args.seed,
                                                  ["--no-refine", *sample_extra, *dev]),
                    done=samples / "done.ok")
             (samples / "done.ok").write_text("sampled (raw, --no-refine)\n")
@@ -246,7 +197,7 @@ def run_protocol(args: argparse.Namespace, b: dict) -> tuple[list, list[str]]:
             continue
         if tag == "r4":   # the same seed's R4 samples, refined (default RefineConfig)
             refined = w / "samples_r4_refine"
-            r.step("sample_r4_refine", _sample_args(out / "last.pt", store, refined, b,
+            r.step("sample_r4_refine", sample_args(out / "last.pt", store, refined, b,
                                                     args.seed, dev), done=refined / "done.ok")
             (refined / "done.ok").write_text("sampled and refined (default RefineConfig)\n")
             jobs.append((REFINED, "r4_refine", refined))
@@ -305,7 +256,11 @@ def _notes(args, evals: dict, texts: dict, w: Path, sets: dict) -> list[str]:
     out = [f"R1-R4 rows: the raw model output (hoflow sample --no-refine); {REFINED}: "
            "the same checkpoint and seed sampled with hoflow sample's default refinement "
            "(default RefineConfig), i.e. the raw R4 samples refined",
-           refinement_note(evals)]
+           refinement_note(evals),
+           "Auto-reg. (the paper's Table abl_fm): R1-R3 are non-autoregressive as in the "
+           "paper (every token masked in training, sampled in one iteration; R1 and R2 train "
+           "with --set autoregressive=false), R4 is masked autoregressive (18 iterations); "
+           "each flow has the same budget and optimiser settings"]
     if any(isinstance(v, Path) for v in texts.values()):
         ev = ("the bundled 'synthetic' evaluator, trained on synthetic data of seed "
               f"{EVALUATOR_SEED} (its procedural objects differ from this run's seed-"
@@ -319,7 +274,15 @@ def _notes(args, evals: dict, texts: dict, w: Path, sets: dict) -> list[str]:
         if args.evaluator in ("synthetic", "bundled") and args.seed == EVALUATOR_SEED:
             out.append(f"WARNING: --seed {args.seed} is the evaluator's data seed: its training "
                        "objects are this run's test objects")
-    out.append(data_hands_note(w / "synth" / "manifest.json", sets))
+    if args.store:
+        out.append(f"data: the existing store {args.store} (copied to WORKDIR/store), not step "
+                   "1's synthetic data; its test split is the held-out set")
+    else:
+        out.append(data_hands_note(w / "synth" / "manifest.json", sets))
+    if args.vae:
+        out.append(f"Inter-VAE: the existing checkpoint {args.vae}, not trained here (the "
+                   "budget's vae_* settings are unused; the flow rows R2-R4 share the same "
+                   "flow budget)")
     return out
 
 
@@ -347,6 +310,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     for k in ("vae_steps", "flow_steps", "num_objects", "per_object", "num_samples"):
         p.add_argument("--" + k.replace("_", "-"), type=int, default=None,
                        help=f"override the budget's {k}")
+    p.add_argument("--store", default=None, help="an existing store to use instead of steps "
+                   "1's synthetic data (copied into WORKDIR; its test split is the held-out set)")
+    p.add_argument("--vae", default=None, help="an existing Inter-VAE checkpoint of --store's "
+                   "data (a 'vae' run's last.pt) instead of training one: only the flow rows "
+                   "are trained, each at the budget's flow_steps")
     p.add_argument("--results-dir", default=None,
                    help="where the report goes (default benchmarks/results; --quick: WORKDIR)")
     p.add_argument("--name", default=None, help="result file name (quality / quality_quick)")

@@ -148,6 +148,9 @@ def _train(data, out, args, overrides, steps, lr, init=None):
     from hoflow.config import TrainConfig
     from hoflow.training.vae import train_vae
 
+    if args.reuse and (out / "last.pt").exists():   # a finished row of an earlier run
+        return out / "last.pt"
+
     tc = TrainConfig(max_steps=steps, batch_size=args.batch_size, lr=lr, min_lr=lr / 10,
                      warmup_steps=min(500, max(1, steps // 10)), ckpt_every=steps,
                      log_every=max(1, steps // 20), seed=args.seed, device=args.device)
@@ -165,6 +168,7 @@ def run_rows(args, work: Path) -> dict[str, dict]:
     pre = None
     for row in args.rows:
         t0 = time.perf_counter()
+        reused = args.reuse and (work / row / "last.pt").exists()
         over = dict(ROWS[row])
         init = None
         lr = args.lr
@@ -180,7 +184,7 @@ def run_rows(args, work: Path) -> dict[str, dict]:
         res = evaluate_vae(load_vae(ck, device=args.device), args.data, "test",
                            device=args.device, max_items=args.max_eval,
                            progress=not args.no_progress)
-        res["seconds"] = time.perf_counter() - t0
+        res["seconds"] = float("nan") if reused else time.perf_counter() - t0
         results[row] = res
         print(f"{row}: " + ", ".join(f"{k} {fmt(res.get(k))}" for k in METRICS)
               + f" ({res['seconds']:.0f} s)", flush=True)
@@ -227,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--results-dir", default=None, help="where vae_ablation.md goes "
                    "(default benchmarks/results)")
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--reuse", action="store_true", help="keep the rows (and R5's pre-training) "
+                   "already trained in --work (their time shows as nan)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     import torch

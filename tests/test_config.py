@@ -80,6 +80,13 @@ def test_presets_are_factories():
     a.hidden = 128                       # a caller's change does not leak into the preset
     assert get_flow_config("tiny").hidden == 64
     assert get_flow_config("tiny", variant="parallel").iterations == 1
+    # Table abl_fm's "Auto-reg." column is its own switch (R1 and R2 are non-autoregressive)
+    r1 = get_flow_config("tiny", variant="pose", autoregressive=False)
+    assert r1.is_parallel and r1.iterations == 1 and r1.variant == "pose"
+    assert get_flow_config("tiny", variant="parallel").is_parallel
+    assert not get_flow_config("tiny", variant="pose").is_parallel
+    with pytest.raises(InputError, match="autoregressive"):
+        get_flow_config("tiny", variant="parallel", autoregressive=True)
     with pytest.raises(InputError, match="--preset"):
         get_flow_config("huge")
 

@@ -15,6 +15,8 @@ EXAMPLES = """examples:
   torchrun --nproc_per_node 4 -m hoflow train vae --data data/graspxl --preset paper --out runs/p
   hoflow train pose-vae --data data/store --out runs/pose_vae          # R2's per-frame VAE
   hoflow train flow --variant latenthoi --vae runs/pose_vae/last.pt --data data/store --out runs/r2
+  hoflow train flow --variant pose --set autoregressive=false --data data/store --out runs/r1
+                                  # the paper's R1 / R2 are non-autoregressive (one iteration)
   hoflow train distill --checkpoint runs/flow/last.pt --data data/store --out runs/distill
 """
 
@@ -39,7 +41,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="mar = R4 full model; parallel = R3 (all tokens in one step); "
                    "pose = R1 (pose-space tokens from `hoflow encode --pose`, no VAE); "
                    "latenthoi = R2 (LatentHOI's representation: `hoflow encode` with a "
-                   "pose-VAE checkpoint)")
+                   "pose-VAE checkpoint); --set autoregressive=false trains any of them "
+                   "non-autoregressively (the paper's R1-R3)")
     from hoflow.commands import train_pose_vae
     pv = sub.add_parser("pose-vae", help="train R2's per-frame hand-pose VAE (LatentHOI's "
                         "representation)", epilog=train_pose_vae.EXAMPLES,

@@ -12,7 +12,12 @@ Variants (the paper's Table abl_fm, same code paths):
 * ``pose``     R1: no VAE; tokens are raw per-frame pose targets (4 frames per token).
 * ``latenthoi`` R2: LatentHOI's representation; per frame a per-frame pose VAE's latent of
   the finger pose + the explicit global hand and object motion (4 frames per token;
-  :mod:`hoflow.models.latenthoi`). Trained and sampled like ``pose`` (masked autoregressive).
+  :mod:`hoflow.models.latenthoi`).
+
+``autoregressive`` is the table's "Auto-reg." column, separate from the representation:
+``False`` trains with every token masked and samples in one iteration (the paper's R1-R3 are
+all non-autoregressive; ``parallel`` is the latent representation with it off), ``True`` is
+masked autoregressive iterative unmasking (R4, R5, and hoflow's default for every variant).
 """
 
 from __future__ import annotations
@@ -70,11 +75,19 @@ class FlowConfig:
     p_mask_token: float = 0.8
     p_noise: float = 0.1              # remainder (0.1) left unchanged
     min_mask_ratio: float = 0.0       # cosine schedule lower bound (MaskGIT)
+    # False: every token masked in training, one sampling iteration (Table abl_fm's
+    # "Auto-reg." column; always False for variant 'parallel', see :attr:`is_parallel`)
+    autoregressive: bool = True
     # sampling defaults
     iterations: int = 18
     cfg: float = 1.5
     solver: str = "heun"
     ode_steps: int = 8
+
+    @property
+    def is_parallel(self) -> bool:
+        """True when training masks every token and sampling predicts all at once."""
+        return self.variant == "parallel" or not self.autoregressive
 
     def to_dict(self) -> dict:
         """Plain JSON-able dict (stored in checkpoints)."""
@@ -175,6 +188,11 @@ def get_flow_config(name: str, *, source: str = "--set", **overrides) -> FlowCon
     if "text_encoder" in overrides and "text_dim" not in overrides \
             and cfg.text_encoder in TEXT_DIMS:
         cfg = dataclasses.replace(cfg, text_dim=TEXT_DIMS[cfg.text_encoder])
-    if cfg.variant == "parallel" and "iterations" not in overrides:
-        cfg = dataclasses.replace(cfg, iterations=1)  # R3: all tokens at once, no autoregression
+    if cfg.variant == "parallel":
+        if overrides.get("autoregressive") is True:
+            raise InputError(source, "autoregressive", "false (or unset) for variant "
+                             "'parallel', which is the non-autoregressive R3", got=True)
+        cfg = dataclasses.replace(cfg, autoregressive=False)
+    if cfg.is_parallel and "iterations" not in overrides:
+        cfg = dataclasses.replace(cfg, iterations=1)  # R1-R3: all tokens at once
     return cfg.validate(source)

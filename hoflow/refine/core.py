@@ -190,7 +190,9 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
     gradient spent. Every sequence is optimised on its own (elementwise Adam, per-sequence
     L-BFGS), so a result does not depend on the rest of the batch.
 
-    'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``).
+    'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``, and
+    when the last ``final_full_steps`` begin: a vertex that moved into the object unwatched
+    since the last choice is then seen by the steps that evaluate every frame).
     'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection.
     'adam+lbfgs': Adam (robust where the push direction is corrected inside thin walls, fast
     on deep penetration) for ``iterations - lbfgs_steps`` steps, a sequence freezing once it
@@ -212,7 +214,8 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
         below = torch.zeros_like(active)
         for k in range(n_adam):
             opt.lr = cfg.lr * 1e3 * (1.0 - (1.0 - cfg.lr_final_fraction) * k / max(1, n_adam - 1))
-            if cfg.reselect_every and k and k % cfg.reselect_every == 0:
+            last_phase = k == n_adam - cfg.final_full_steps   # the full steps see every vertex
+            if k and cfg.reselect_every and (k % cfg.reselect_every == 0 or last_phase):
                 reselect(b, x)
             # alternate even / odd frames in the penetration term, every frame at the end
             full = not cfg.alternate_frames or k == 0 or k >= n_adam - cfg.final_full_steps

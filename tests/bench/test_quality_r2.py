@@ -14,7 +14,7 @@ def test_r2_steps_are_hoflow_commands(tmp_path):
     b = Q.BUDGETS["quick"]
     pv = tmp_path / "pose_vae" / "last.pt"
     steps = r2_steps(tmp_path / "store", pv, b, ["--device", "cpu"],
-                     Q._train_args(b["pose_vae_steps"], b["pose_vae_batch"], b["pose_vae_lr"],
+                     Q.train_args(b["pose_vae_steps"], b["pose_vae_batch"], b["pose_vae_lr"],
                                    pv.parent, 0))
     assert [name for name, _, _ in steps] == ["train_pose_vae", "encode_latenthoi"]
     assert steps[0][2] == pv and steps[1][2] == tmp_path / "encoded_latenthoi.ok"

@@ -92,6 +92,23 @@ def _tiny_model(seed=0):
     return m
 
 
+@pytest.mark.parametrize("variant,autoregressive,all_masked", [
+    ("mar", True, False), ("parallel", None, True), ("pose", False, True),
+    ("latenthoi", False, True), ("pose", True, False)])
+def test_training_mask_follows_the_autoregressive_switch(variant, autoregressive, all_masked):
+    # Table abl_fm's "Auto-reg." column: without it every token is in the masked set M (the
+    # cosine schedule masks all 8 tokens of a sequence with probability ~ 1 - 7/8 only)
+    over = {} if autoregressive is None else {"autoregressive": autoregressive}
+    cfg = get_flow_config("tiny", variant=variant, **over)
+    torch.manual_seed(0)
+    m = FlowModel(cfg)
+    batch = {"tokens": torch.randn(64, cfg.num_tokens, cfg.token_dim),
+             "e_text": torch.randn(64, cfg.text_dim), "e_bps": torch.rand(64, cfg.bps_dim)}
+    _, logs = m(batch)
+    assert (logs["mask_ratio"].item() == 1.0) == all_masked
+    assert (cfg.iterations == 1) == all_masked
+
+
 def test_finalised_only_equals_all_masked_evaluation():
     m = _tiny_model()
     g = torch.Generator().manual_seed(0)

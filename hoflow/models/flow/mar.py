@@ -143,7 +143,7 @@ class FlowModel(nn.Module):
     def forward(self, batch: dict) -> tuple[Tensor, dict]:
         """Training loss. batch: tokens (B,L,D), e_text (B,text_dim), e_bps (B,bps_dim).
 
-        Masked set M from the cosine schedule (all positions for the 'parallel' variant),
+        Masked set M from the cosine schedule (all positions when ``cfg.is_parallel``),
         BERT-style corruption, text dropped with probability ``cond_drop``, flow-matching loss
         on the masked positions only. With a presence head and ``batch["presence"]`` (B, 2)
         {0, 1} flags [right, left]: plus ``presence_weight`` x BCE of :meth:`hand_presence`
@@ -153,7 +153,7 @@ class FlowModel(nn.Module):
         tokens = batch["tokens"]
         B, L, D = tokens.shape
         dev = tokens.device
-        masked = sample_train_mask(B, L, device=dev, parallel=cfg.variant == "parallel",
+        masked = sample_train_mask(B, L, device=dev, parallel=cfg.is_parallel,
                                    min_ratio=cfg.min_mask_ratio)
         cor = bert_corrupt(tokens, masked, p_mask=cfg.p_mask_token, p_noise=cfg.p_noise)
         drop = (torch.rand(B) < cfg.cond_drop).to(dev)
