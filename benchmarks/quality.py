@@ -281,8 +281,8 @@ def _notes(args, evals: dict, texts: dict, w: Path, sets: dict) -> list[str]:
         out.append(data_hands_note(w / "synth" / "manifest.json", sets))
     if args.vae:
         out.append(f"Inter-VAE: the existing checkpoint {args.vae}, not trained here (the "
-                   "budget's vae_* settings are unused; the flow rows R2-R4 share the same "
-                   "flow budget)")
+                   "budget's synth and vae_* settings are unused); R3 and R4 use it, R1 and "
+                   "R2 their own representations; every flow row has the same flow budget")
     return out
 
 
