@@ -332,6 +332,11 @@ def main(argv=None) -> int:
     if args.threads:
         import torch
         torch.set_num_threads(args.threads)
+    for flag, path, what in (("--store", args.store, "store.json"), ("--vae", args.vae, "")):
+        if path and not (Path(path) / what).exists():
+            raise SystemExit(f"benchmarks.quality: {flag} {path}: expected an existing "
+                             + ("store folder (with store.json)" if what else
+                                "Inter-VAE checkpoint file"))
     args.workdir = args.workdir or ("runs/quality_quick" if args.quick else "runs/quality")
     w = Path(args.workdir)
     if w.exists() and any(w.iterdir()) and not (args.reuse or args.force):

@@ -143,3 +143,13 @@ def test_quick_report_goes_to_the_workdir(tmp_path, monkeypatch):
     assert {p.name: p.stat().st_mtime_ns for p in RESULTS_DIR.glob("quality*.md")} == before
     assert Q.main(["--workdir", str(tmp_path / "f"), "--results-dir", str(tmp_path / "r")]) == 0
     assert (tmp_path / "r" / "quality.md").exists()           # a full run: where it is told
+
+
+def test_missing_store_or_vae_is_a_one_line_error(tmp_path):
+    from benchmarks.quality import main
+
+    with pytest.raises(SystemExit, match="--store .*store.json"):
+        main(["--workdir", str(tmp_path / "w"), "--store", str(tmp_path / "none")])
+    with pytest.raises(SystemExit, match="--vae .*checkpoint"):
+        main(["--workdir", str(tmp_path / "w"), "--vae", str(tmp_path / "none.pt")])
+    assert not (tmp_path / "w").exists()      # refused before anything is written
