@@ -20,19 +20,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from hoflow.data.store import Store
 from hoflow.errors import InputError
 from hoflow.hands import load_hand
-from hoflow.models.codec import join_hands, pose_targets
-from hoflow.models.features import rest_wrist_of
+from hoflow.models.codec import pose_targets
 from hoflow.models.latenthoi import global_from_targets, slot_tokens
 from hoflow.models.pose_vae import PoseVAE
-from hoflow.training.hand_items import HandItems
-from hoflow.training.pose_tokens import resolve_frame
+from hoflow.training.pose_tokens import per_hand_arrays, resolve_frame
 from hoflow.training.pose_vae import load_pose_vae, pose_vae_fingerprint
 from hoflow.utils.io import atomic_write_text
 
@@ -86,22 +82,11 @@ def encode_latenthoi_store(data: str | Path, pose_vae: str | Path, splits: list[
             "pose_vae_fingerprint": pose_vae_fingerprint(rec["weights"])}
     written = {}
     for split in splits or store.splits:
-        items = HandItems(store, split)
-        n, L = len(store.split(split)), store.frames // 4
         S = 4 * (model.cfg.latent_dim + 18)
-        per = {s: np.zeros((n, L, S), np.float32) for s in (0, 1)}
-        have = {s: np.zeros(n, bool) for s in (0, 1)}
-        for lo in tqdm(range(0, len(items), batch_size), disable=not progress,
-                       desc=f"latenthoi tokens {split}"):
-            b = items.__getitems__(list(range(lo, min(len(items), lo + batch_size))))
-            j0 = None if hand_model is None else rest_wrist_of(
-                hand_model, b["right_betas"], len(b["side"]), b["right_transl"])
-            t = latenthoi_slots(model, b, frame, j0).numpy()
-            idx, side = b["store_index"].numpy(), b["side"].numpy()
-            for s in (0, 1):
-                per[s][idx[side == s]] = t[side == s]
-                have[s][idx[side == s]] = True
-        tokens = join_hands(per[0], per[1], have[0], have[1])                # (n, L, 2S)
+        tokens = per_hand_arrays(store, split,
+                                 lambda b, j0: latenthoi_slots(model, b, frame, j0),
+                                 (store.frames // 4, S), hand_model, batch_size, progress,
+                                 f"latenthoi tokens {split}")                 # (n, L, 2S)
         store.add_array(split, LATENTHOI_FIELD, tokens, force=force)
         atomic_write_text(_info_path(store, split), json.dumps(info, indent=1), force=True)
         written[split] = tokens.shape

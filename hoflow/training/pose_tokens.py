@@ -74,6 +74,28 @@ def resolve_frame(frame: str | None, vae_config: VAEConfig | None) -> tuple[str,
     return frame, "given"
 
 
+def per_hand_arrays(store: Store, split: str, fn, shape: tuple[int, ...], hand_model,
+                    batch_size: int, progress: bool, desc: str) -> np.ndarray:
+    """(num_seqs, shape[0], 2 * shape[1]) float32: ``fn(batch, j0)`` ((B, *shape) per hand
+    item of :class:`HandItems`; ``j0`` the rest wrist of ``hand_model`` in the 'full' frame,
+    else None) for the right and left slots of each sequence, joined by
+    :func:`~hoflow.models.codec.join_hands` (a missing hand: the other's slot duplicated)."""
+    items = HandItems(store, split)
+    n = len(store.split(split))
+    per = {s: np.zeros((n, *shape), np.float32) for s in (0, 1)}
+    have = {s: np.zeros(n, bool) for s in (0, 1)}
+    for lo in tqdm(range(0, len(items), batch_size), disable=not progress, desc=desc):
+        b = items.__getitems__(list(range(lo, min(len(items), lo + batch_size))))
+        j0 = None if hand_model is None else rest_wrist_of(
+            hand_model, b["right_betas"], len(b["side"]), b["right_transl"])
+        t = fn(b, j0).numpy()
+        idx, side = b["store_index"].numpy(), b["side"].numpy()
+        for s in (0, 1):
+            per[s][idx[side == s]] = t[side == s]
+            have[s][idx[side == s]] = True
+    return join_hands(per[0], per[1], have[0], have[1])
+
+
 @torch.no_grad()
 def encode_pose_store(data: str | Path, splits: list[str] | None = None, batch_size: int = 64,
                       force: bool = False, progress: bool = True, *, frame: str | None = None,
@@ -87,21 +109,9 @@ def encode_pose_store(data: str | Path, splits: list[str] | None = None, batch_s
     hand_model = load_hand(hand, side="right", mano_dir=mano_dir) if frame == "full" else None
     written = {}
     for split in splits or store.splits:
-        items = HandItems(store, split)
-        n = len(store.split(split))
-        per = {s: np.zeros((n, F, FRAME_DIM), np.float32) for s in (0, 1)}
-        have = {s: np.zeros(n, bool) for s in (0, 1)}
-        for lo in tqdm(range(0, len(items), batch_size), disable=not progress,
-                       desc=f"pose tokens {split}"):
-            b = items.__getitems__(list(range(lo, min(len(items), lo + batch_size))))
-            j0 = None if hand_model is None else rest_wrist_of(
-                hand_model, b["right_betas"], len(b["side"]), b["right_transl"])
-            t = pose_targets(b, frame, j0).numpy()
-            idx, side = b["store_index"].numpy(), b["side"].numpy()
-            for s in (0, 1):
-                per[s][idx[side == s]] = t[side == s]
-                have[s][idx[side == s]] = True
-        frames = join_hands(per[0], per[1], have[0], have[1])            # (n, F, 216)
+        frames = per_hand_arrays(store, split, lambda b, j0: pose_targets(b, frame, j0),
+                                 (F, FRAME_DIM), hand_model, batch_size, progress,
+                                 f"pose tokens {split}")                 # (n, F, 216)
         tokens = pose_tokens_from_frames(frames)
         store.add_array(split, POSE_FIELD, tokens, force=force)
         atomic_write_text(_info_path(store, split), json.dumps(
