@@ -52,8 +52,11 @@ class RefineConfig:
     # knot sees the gradients of several frames, the correction cannot flicker
     knot_frames: int = 2
     # the watched vertices (near the object; the closest contact vertices) are chosen again
-    # at the current pose, and re-skinned exactly, every this many steps (0: at the start)
-    reselect_every: int = 8
+    # at the current pose, and re-skinned exactly, every this many Adam steps (0: at the
+    # start). 4, not 8: Adam's early steps move a hand up to lr each, so in 8 steps vertices
+    # outside the 8 mm band reach the object unseen (32 held-out samples: IV_r 0.81 -> 0.51
+    # cm^3, about +25 % time; benchmarks/results/refine_heldout.md)
+    reselect_every: int = 4
     # Adam's penetration term alternates between even and odd frames (about half the cost of
     # a step), except in its last final_full_steps steps
     alternate_frames: bool = True

@@ -193,7 +193,8 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
     'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``, and
     when the last ``final_full_steps`` begin: a vertex that moved into the object unwatched
     since the last choice is then seen by the steps that evaluate every frame).
-    'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection.
+    'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection (after Adam:
+    one re-selection at its start, none within its few steps).
     'adam+lbfgs': Adam (robust where the push direction is corrected inside thin walls, fast
     on deep penetration) for ``iterations - lbfgs_steps`` steps, a sequence freezing once it
     is nearly right: no watched vertex deeper than ``adam_until`` and no held hand-frame's
@@ -246,7 +247,10 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
             done += 1
             tick(min(done, cfg.iterations))
             return e.detach()
-        run_lbfgs(lb, objective, n_lbfgs, lambda: reselect(b, x), cfg.reselect_every)
+        # after Adam the watched vertices were just chosen: a re-selection within the few
+        # L-BFGS steps would only throw its memory away
+        run_lbfgs(lb, objective, n_lbfgs, lambda: reselect(b, x),
+                  0 if n_adam else cfg.reselect_every)
         reselect(b, x)      # (also: the reported energies see every vertex near the object)
     return done
 

@@ -267,7 +267,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
                 if kp_o is None:
                     kp_o = torch.bmm(kp - tr_o[:, None], Rr)
                     d_kp = b.bank.value_grad(kp_o.reshape(-1, 3), b.row_obj.repeat_interleave(
-                        kp.shape[1]))[0].view(len(kp), -1)
+                        kp.shape[1]), gradient=False)[0].view(len(kp), -1)
                 sl.push = _push_direction(b, sl, kp_o, d_kp, p, d, g)
             mask, direction = sl.push
             g = torch.where(mask[..., None], direction, g)

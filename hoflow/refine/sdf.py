@@ -90,8 +90,10 @@ def cell_table(values: Tensor) -> Tensor:
 
 
 def _trilinear_value_grad(table: Tensor, lo: Tensor, pitch: float, dims: tuple[int, int, int],
-                          points: Tensor) -> tuple[Tensor, Tensor]:
-    """Value (P,) and its gradient (P,3) w.r.t. the points, one lattice given as its
+                          points: Tensor, gradient: bool = True
+                          ) -> tuple[Tensor, Tensor | None]:
+    """Value (P,) and its gradient (P,3) w.r.t. the points (None if not ``gradient``: the
+    vertex selection needs values only, at half the cost), one lattice given as its
     :func:`cell_table` (see :func:`trilinear`)."""
     inv = 1.0 / pitch
     u = (points - lo) * inv                                    # lattice coordinates
@@ -110,6 +112,8 @@ def _trilinear_value_grad(table: Tensor, lo: Tensor, pitch: float, dims: tuple[i
     z10, z11 = c[4] + fz * (c[5] - c[4]), c[6] + fz * (c[7] - c[6])
     y0, y1 = z00 + fy * (z01 - z00), z10 + fy * (z11 - z10)
     value = y0 + fx * (y1 - y0)
+    if not gradient:
+        return value + outside, None
     gx = y1 - y0
     gy = (z01 - z00) + fx * ((z11 - z10) - (z01 - z00))
     d0, d1, d2, d3 = c[1] - c[0], c[3] - c[2], c[5] - c[4], c[7] - c[6]
@@ -167,23 +171,26 @@ class SDFBank:
     def __len__(self) -> int:
         return len(self.flats)
 
-    def value_grad(self, points: Tensor, object_ids: Tensor | int = 0
-                   ) -> tuple[Tensor, Tensor]:
+    def value_grad(self, points: Tensor, object_ids: Tensor | int = 0, gradient: bool = True
+                   ) -> tuple[Tensor, Tensor | None]:
         """Signed distance (P,) and its gradient (P,3) at (P,3) object-frame points, without
-        autograd (the refinement's energies use the gradient directly)."""
+        autograd (the refinement's energies use the gradient directly); ``gradient=False``:
+        the distances only (gradient None)."""
         with torch.no_grad():
             p = points.detach().to(self.flats[0].dtype)
             if isinstance(object_ids, int) or len(self.flats) == 1:
                 o = object_ids if isinstance(object_ids, int) else 0
                 return _trilinear_value_grad(self.flats[o], self.los[o], self.pitches[o],
-                                             self.dims[o], p)
+                                             self.dims[o], p, gradient)
             val = torch.zeros(len(p), dtype=p.dtype, device=p.device)
-            grad = torch.zeros_like(p)
+            grad = torch.zeros_like(p) if gradient else None
             for o in torch.unique(object_ids).tolist():
                 sel = torch.nonzero(object_ids == o).flatten()
                 v, g = _trilinear_value_grad(self.flats[o], self.los[o], self.pitches[o],
-                                             self.dims[o], p[sel])
-                val[sel], grad[sel] = v, g
+                                             self.dims[o], p[sel], gradient)
+                val[sel] = v
+                if gradient:
+                    grad[sel] = g
             return val, grad
 
     def sample(self, points: Tensor, object_ids: Tensor | int = 0) -> Tensor:

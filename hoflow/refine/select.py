@@ -125,7 +125,8 @@ def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
     fr = b.row_objframe
     p = b.to_object(pts.reshape(R, -1, 3), fr, oR, ot)
     obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
-    d = b.bank.value_grad(p.reshape(-1, 3), obj)[0].view(R, C * SEGMENT_SAMPLES)
+    d = b.bank.value_grad(p.reshape(-1, 3), obj, gradient=False)[0]
+    d = d.view(R, C * SEGMENT_SAMPLES)
     half = 0.5 * (c - a).norm(dim=-1) / (SEGMENT_SAMPLES - 1)                  # (R,C)
     rig = lambda name: torch.stack([getattr(b.rigs[s], name) for _, s in b.tracks]
                                    )[b.row_track]                              # noqa: E731
@@ -149,7 +150,7 @@ def _sdf(b, sl: Slots, X: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
     fr = b.row_objframe[sl.rows]
     p = b.to_object(X, fr, oR, ot)
     obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
-    return b.bank.value_grad(p.reshape(-1, 3), obj)[0].view(p.shape[:2])
+    return b.bank.value_grad(p.reshape(-1, 3), obj, gradient=False)[0].view(p.shape[:2])
 
 
 def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor

@@ -57,10 +57,11 @@ def test_refined_by_default_and_recorded(raw_and_refined):
         changed = [not np.array_equal(getattr(h, k), getattr(h0, k))
                    for k in ("global_orient", "hand_pose", "transl")]
         assert any(changed)
-        # corrections, not a new motion: the wrist moves by millimetres to centimetres (a
-        # hovering hand is pulled into contact; 3.0 cm at most for this 2-iteration clip of the
-        # second bundled model), not decimetres
-        assert np.abs(h.transl - h0.transl).max() < 0.05
+        # corrections, not a new motion: the wrist moves by millimetres to centimetres, not
+        # decimetres (a hand whose back is in the mug is turned until its pads touch; 7.1 cm
+        # at most, on frame 0, for this 2-iteration clip of the bundled model with the
+        # watched vertices re-chosen every 4 steps; 4.5 cm every 8)
+        assert np.abs(h.transl - h0.transl).max() < 0.08
 
 
 def test_refined_output_penetrates_less(raw_and_refined):

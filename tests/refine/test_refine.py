@@ -219,3 +219,20 @@ def test_hands_that_meet_during_refinement_are_watched():
         x.tr[torch.unique(b.row_knots[0][left_knots])] = torch.tensor([0.0, 100.0, 0.0])
     reselect(b, x)                                            # now 2.5 cm apart: overlapping
     assert len(b.hh) > 0 and float(b.hh.mask.sum()) > 100
+
+
+@pytest.mark.parametrize("every", [4, 8])
+def test_reselection_schedule(hand, monkeypatch, every):
+    """Adam re-selects every ``reselect_every`` steps and when its full-frame steps begin;
+    then once before L-BFGS and once at the end, none within L-BFGS's few steps (a
+    re-selection there would throw its memory away). Counted on a hand that never freezes
+    (adam_until 0), 30 evaluations = 25 Adam + 5 L-BFGS."""
+    import hoflow.refine.core as core
+
+    calls = []
+    real = core.reselect
+    monkeypatch.setattr(core, "reselect", lambda b, x: (calls.append(1), real(b, x)))
+    refine(make_scene(hand, gap=-0.008, moving=False), hand, reselect_every=every,
+           adam_until=0.0, iterations=30, lbfgs_steps=5, final_full_steps=5)
+    adam = {k for k in range(1, 25) if k % every == 0} | {25 - 5}
+    assert len(calls) == len(adam) + 2
