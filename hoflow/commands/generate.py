@@ -89,7 +89,8 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
                                                      MAX_REFINE_STEPS),
                      default=None, metavar="N",
                      help=f"refinement optimiser steps, 1..{MAX_REFINE_STEPS} (default "
-                          f"{REFINE_STEPS})")
+                          f"{REFINE_STEPS}; a sample still deep inside the object after them "
+                          f"gets {RefineConfig().extra_iterations} more)")
     p.add_argument("--no-view", action="store_true", help="skip the viewer page")
     p.add_argument("--no-metrics", action="store_true", help="skip the metrics summary")
     p.add_argument("--force", action="store_true",

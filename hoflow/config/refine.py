@@ -61,9 +61,23 @@ class RefineConfig:
     # a step), except in its last final_full_steps steps
     alternate_frames: bool = True
     final_full_steps: int = 5
+    # a second round for the few sequences still deep inside after ``iterations`` (a hand in
+    # a tub or bowl: half the mean IV is in the worst tenth of the sequences): those whose
+    # watched vertices are, summed, deeper than extra_depth_sum per frame (metres; a proxy
+    # of the intersection volume, mean over frames; the deepest vertex alone is past 2 mm in
+    # nearly every sequence) get extra_iterations more, as a batch of their own, from where
+    # the first round left them (0: no second round), Adam starting at extra_lr_fraction * lr
+    # (the full lr's first steps undo much of what the first round settled). On 32 held-out
+    # samples: IV_r 0.61 -> 0.28 cm^3 (full lr: 0.31; 20 more: 0.36, at the full lr 0.61);
+    # on all 258, about 1 sequence in 5 and +15 % time (30 more for every sequence: IV_r
+    # 0.55 -> 0.27, +85 %; benchmarks/results/refine_heldout.md)
+    extra_iterations: int = 30
+    extra_depth_sum: float = 0.004
+    extra_lr_fraction: float = 0.5
     # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
     w_penetration: float = 30.0       # sum over hand vertices of relu(margin - d)^2
     w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
+    w_keep: float = 10.0              # sum over the kept contact vertices of relu(d - m')^2
     w_hand_hand: float = 30.0         # sum over vertices of relu(margin - capsule distance)^2
     w_velocity: float = 0.1           # |change of the correction between frames|^2
     w_acceleration: float = 0.1       # |second difference of the correction|^2
@@ -80,6 +94,12 @@ class RefineConfig:
     # k: the closest region vertices pulled, per hand+frame (a good synthetic grasp of a 4 cm
     # ball has ~33 within 4 mm: more would drag a resting hand)
     contact_vertices: int = 30
+    # and on the same rows, up to this many region vertices that the generated hand has within
+    # contact_margin (or inside the object) are kept within contact_margin +
+    # penetration_margin (weight w_keep): pushed out, a grasp stays as closed as it was
+    # generated instead of only its k closest vertices touching. Off (0) by default: on 32
+    # held-out samples 60 (w_keep 1) raised CR_r 0.0152 -> 0.0192 but IV_r 0.31 -> 0.53 cm^3
+    keep_contact_vertices: int = 0
     # frames (held or not) where the generated hand's contact regions are at least this deep
     # inside the object get the contact term too: pushed out, the hand stays at the surface
     # instead of ending wherever the push left it (0: held frames only)
@@ -100,17 +120,18 @@ class RefineConfig:
     def validate(self, source: str = "RefineConfig") -> "RefineConfig":
         """Check ranges; returns ``self`` or raises :class:`InputError` naming the field."""
         check_positive(self, source, ("iterations", "smooth_vertices", "reselect_every",
-                                      "final_full_steps", "lbfgs_steps", "cpu_threads"),
+                                      "final_full_steps", "lbfgs_steps", "cpu_threads",
+                                      "extra_iterations", "keep_contact_vertices"),
                        minimum=0)
         check_positive(self, source, ("contact_vertices", "max_batch_frames", "sdf_max_points",
                                       "knot_frames"))
         check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
                        + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
-                          "keep_depth",
+                          "keep_depth", "extra_depth_sum",
                           "penetration_margin", "contact_margin", "hand_hand_margin",
                           "hold_padding"], minimum=0)
-        for name in ("lr", "adam_beta2", "penetration_band", "contact_reach", "moving_speed",
-                     "sdf_pitch"):
+        for name in ("lr", "extra_lr_fraction", "adam_beta2", "penetration_band",
+                     "contact_reach", "moving_speed", "sdf_pitch"):
             if not getattr(self, name) > 0:
                 raise InputError(source, name, "a positive number", got=getattr(self, name))
         for name in ("adam_beta1", "adam_beta2"):

@@ -29,7 +29,7 @@ from torch import Tensor
 from hoflow.config.refine import RefineConfig
 from hoflow.refine.rig import (CAPSULE_SEGMENTS, HandRig, forward_kinematics, joint_params,
                                outer_weights, segment_distance, skin_slots, unpose_lbs)
-from hoflow.refine.select import Slots, make_slots, select
+from hoflow.refine.select import Slots, make_slots, sample_bounds, segment_samples, select
 from hoflow.refine.sdf import SDFBank
 from hoflow.rotations import axis_angle_to_matrix
 
@@ -235,17 +235,38 @@ class Batch:
             self.contact_rows]) | (touch & (dmin <= -self.cfg.keep_depth))]
         self.contact_rows = keep
         self.contact = contact.take(torch.isin(contact.rows, keep))
+        self.keep = self._kept_contact(self.contact)
         self.hh = self._hand_hand(params0, kp)
         self._reference(params0, R_w, pos)
+
+    def _kept_contact(self, contact: Slots) -> Slots:
+        """Of each contact row's watched region vertices at the generated pose, the
+        ``keep_contact_vertices`` closest that are within ``contact_margin`` of the object (or
+        inside it): the contact the generated hand has, held at the surface when the hand is
+        pushed out (a fixed set: re-skinned exactly at every refresh)."""
+        n, dev = self.cfg.keep_contact_vertices, self.device
+        z = torch.zeros(0, dtype=torch.long, device=dev)
+        if not n or not len(contact):
+            return self.fill(make_slots(z, z, x=torch.zeros(0, 3, device=dev))[0])
+        with torch.no_grad():
+            p = self.to_object(contact.x_ref, self.row_objframe[contact.rows])
+            obj = self.frame_obj[self.row_objframe[contact.rows]][:, None].expand(p.shape[:2])
+            d = self.bank.value_grad(p.reshape(-1, 3), obj.reshape(-1), gradient=False)[0]
+            d = torch.where(contact.mask > 0, d.view(p.shape[:2]), torch.inf)
+            near, idx = d.topk(min(n, d.shape[1]), dim=1, largest=False)
+            ok = near < self.cfg.contact_margin
+            rows = contact.rows[:, None].expand_as(idx)[ok]
+            x = contact.x_ref.gather(1, idx[..., None].expand(-1, -1, 3))[ok]
+            return self.fill(make_slots(rows, contact.verts.gather(1, idx)[ok], x=x)[0])
 
     def slot_sets(self) -> list[Slots]:
         """Every slot set the energy skins (penetration buckets, contact, smooth, tips,
         hand-hand)."""
-        return [*self.pen, self.contact, self.smooth, self.tips, self.hh]
+        return [*self.pen, self.contact, self.keep, self.smooth, self.tips, self.hh]
 
     def _reference(self, params: Tensor, R_w: Tensor, pos: Tensor) -> None:
         with torch.no_grad():
-            for sl in (self.smooth, self.tips, self.hh):
+            for sl in (self.smooth, self.tips, self.hh, self.keep):
                 sl.x_ref = skin_slots(self.kind, params, sl.rows, sl.weights, sl.base)
             for sl in self.slot_sets():     # penetration / contact: exact from select()
                 sl.z = outer_weights(sl.weights, sl.x_ref)
@@ -264,7 +285,10 @@ class Batch:
 
     def _hand_hand(self, params: Tensor, kp: Tensor) -> Slots:
         """Vertices of each hand within :data:`HAND_HAND_BAND` of the other hand's capsules
-        at the start (rows where the two hands' capsules come that close)."""
+        at the current pose (rows where the two hands' capsules come that close; only the
+        vertices that :func:`~hoflow.refine.select.sample_bounds` cannot rule out are
+        skinned: about half the time of skinning every vertex of those rows on two hands
+        gripping a bowl, the same pairs but for a few at the band's edge)."""
         dev = self.device
         z = torch.zeros(0, dtype=torch.long, device=dev)
         other = {t: u for t, (i, s) in enumerate(self.tracks)
@@ -286,16 +310,30 @@ class Batch:
                                                       ).norm(dim=-1))              # (T,C)
                 close = (gap - reach[..., None] - rig_a.capsule_radius).amin((1, 2)) < \
                     HAND_HAND_BAND
-                V = self.num_vertices
-                for chunk in torch.split(torch.nonzero(close).flatten(), 16):
-                    sl = self.fill(Slots(rb[chunk], torch.arange(V, device=dev).expand(
-                        len(chunk), V), torch.ones(len(chunk), V, device=dev)))
+                idx = torch.nonzero(close).flatten()
+                if not len(idx):
+                    continue
+                # culled as the object's candidates (select.vertex_bounds): the distance to
+                # A's capsules at samples along B's bones bounds it at every vertex of B
+                pts, half = segment_samples(kp[rb[idx]])                           # (n,C,F,3)
+                n = len(idx)
+                ds = segment_distance(pts.reshape(n, -1, 1, 3), a0[idx][:, None],
+                                      a1[idx][:, None]) - rig_a.capsule_radius      # (n,CF,C)
+                lb = sample_bounds(ds.min(-1).values, half, rig_b.vertex_segment,
+                                   rig_b.vertex_fraction, rig_b.vertex_radius)    # (n,V)
+                line, v = torch.nonzero(lb < HAND_HAND_BAND, as_tuple=True)
+                for sl in make_slots(rb[idx][line], v, buckets=2):
+                    if not len(sl):
+                        continue
+                    self.fill(sl)
                     x = skin_slots(self.kind, params, sl.rows, sl.weights, sl.base)
-                    d = segment_distance(x[:, :, None], a0[chunk][:, None], a1[chunk][:, None])
-                    d = (d - rig_a.capsule_radius).min(-1).values                 # (c,V)
-                    r, v = torch.nonzero(d < HAND_HAND_BAND, as_tuple=True)
-                    rows_b.append(rb[chunk][r])
-                    verts_b.append(v)
+                    pa = partner[sl.rows]
+                    d = segment_distance(x[:, :, None], kp[pa][:, None, seg[:, 0]],
+                                         kp[pa][:, None, seg[:, 1]])
+                    d = (d - rig_a.capsule_radius).min(-1).values                 # (Rt,N)
+                    r, c = torch.nonzero((d < HAND_HAND_BAND) & (sl.mask > 0), as_tuple=True)
+                    rows_b.append(sl.rows[r])
+                    verts_b.append(sl.verts[r, c])
         out = make_slots(torch.cat(rows_b) if rows_b else z,
                          torch.cat(verts_b) if verts_b else z)[0]
         out = self.fill(out)

@@ -40,7 +40,8 @@ class RefineResult:
     'max_penetration_mm' (deepest watched hand vertex), 'contact_gap_mm' / 'max_contact_gap_mm'
     (mean / largest over held hand-frames of the k-th smallest region distance));
     ``seconds``: this sequence's share of its batch's wall time (lattice build included);
-    ``iterations``: energy evaluations with a gradient (the batch's).
+    ``iterations``: energy evaluations with a gradient spent on it (its batch's first round,
+    plus the second round's when it had one, ``summary['second_round']``).
     """
 
     sequence: Sequence
@@ -98,6 +99,9 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
                      progress: Callable[[int, int], None] | None = None) -> list[RefineResult]:
     """Refine each sequence's hands against penetration, missing contact, hand-hand overlap,
     jitter of the correction and drift from the generated pose (:mod:`hoflow.refine`).
+    Sequences still deep inside the object after ``cfg.iterations`` (their watched vertices'
+    depths summed per frame above ``cfg.extra_depth_sum``) get ``cfg.extra_iterations`` more,
+    as a batch of their own (:func:`_second_round`).
 
     Args:
         seqs: sequences (any number of frames, one or two hands).
@@ -169,10 +173,15 @@ def _refine_batch(seqs, hands, cfg: RefineConfig, device, seed, tick) -> list[Re
         before = evaluate(b, x, cfg, stats=True)
         before.pop("objective")
     steps = _optimise(b, x, cfg, tick) if cfg.iterations else 0
+    per_seq, again = [steps] * len(seqs), []
+    if cfg.iterations and cfg.extra_iterations:
+        extra, again = _second_round(b, x, seqs, hands, object_ids, cfg, device)
+        for i in again:
+            per_seq[i] += extra
     with torch.no_grad():
         after = evaluate(b, x, cfg, stats=True)
         after.pop("objective")
-        new = _write_back(b, x, seqs, cfg, before, after, steps, seed)
+        new = _write_back(b, x, seqs, cfg, before, after, per_seq, set(again), seed)
     seconds = time.perf_counter() - t0
     frames = np.array([s.num_frames * len(s.hands) for s in seqs], float)
     out = []
@@ -181,7 +190,7 @@ def _refine_batch(seqs, hands, cfg: RefineConfig, device, seed, tick) -> list[Re
         s.metadata["refine"]["summary"]["seconds"] = round(float(share), 4)
         out.append(RefineResult(s, {k: float(v[i]) for k, v in before.items()},
                                 {k: float(v[i]) for k, v in after.items()}, float(share),
-                                steps))
+                                per_seq[i]))
     return out
 
 
@@ -255,8 +264,40 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
     return done
 
 
-def _write_back(b: Batch, x: Variables, seqs, cfg: RefineConfig, before, after, steps,
-                seed) -> list[Sequence]:
+def _second_round(b: Batch, x: Variables, seqs, hands, object_ids, cfg: RefineConfig,
+                  device) -> tuple[int, list[int]]:
+    """``extra_iterations`` more for the sequences whose watched vertices are still, summed,
+    deeper than ``extra_depth_sum`` per frame (a proxy of the intersection volume): a batch of their own (the same generated motion, so the same
+    prior, held frames and contact rows) whose corrections start where ``x`` left them and
+    are copied back into ``x`` (Adam from ``extra_lr_fraction * lr``: the hand is nearer
+    its solution than at the start). Returns the evaluations spent on each of them and their
+    indices (0, [] when none is that deep)."""
+    with torch.no_grad():
+        depth = evaluate(b, x, cfg)["depth_sum_mm"]
+    again = torch.nonzero(depth > cfg.extra_depth_sum * 1e3).flatten()
+    if not len(again):
+        return 0, []
+    sub = again.tolist()
+    b2 = Batch([seqs[i] for i in sub], b.rigs, hands, b.bank, [object_ids[i] for i in sub],
+               cfg, device)
+    x2 = Variables(b2, cfg.object_corrections)
+    # knots are laid out sequence by sequence, so a mask keeps their order
+    masks = [torch.isin(b.knot_seq, again)] * 3 + [torch.isin(b.object_knot_seq, again)] * 2
+    with torch.no_grad():
+        for src, dst, m in zip(x.tensors(), x2.tensors(), masks):
+            dst.copy_(src[m])
+    reselect(b2, x2)
+    steps = _optimise(b2, x2, replace(cfg, iterations=cfg.extra_iterations,
+                                      lr=cfg.lr * cfg.extra_lr_fraction), lambda k: None)
+    with torch.no_grad():
+        for src, dst, m in zip(x.tensors(), x2.tensors(), masks):
+            src[m] = dst.detach()
+    reselect(b, x)      # the watched vertices of the whole batch at its new corrections
+    return steps, sub
+
+
+def _write_back(b: Batch, x: Variables, seqs, cfg: RefineConfig, before, after,
+                steps: list[int], second: set[int], seed) -> list[Sequence]:
     cgo, chp, ctr = x.rows(b)
     go = (b.go0 + cgo * ORIENT_SCALE).cpu().numpy()
     hp = (b.hp0 + chp * POSE_SCALE).cpu().numpy()
@@ -283,7 +324,8 @@ def _write_back(b: Batch, x: Variables, seqs, cfg: RefineConfig, before, after, 
         held = b.frame_held[b.frame_seq == i]
         obj = int(b.frame_obj[b.frame_offset[i]])
         summary = {
-            "iterations": int(steps), "generator_seed": seed,
+            "iterations": int(steps[i]), "second_round": i in second,
+            "generator_seed": seed,
             "held_frames": int(held.sum()), "frames": int(s.num_frames),
             "lattice_pitch_mm": round(b.bank.pitches[obj] * 1e3, 3),
             "sign_approximate": bool(b.bank.approximate[obj]),

@@ -11,7 +11,9 @@ generated motion:
   generated hand's regions are ``keep_depth`` inside the object): the ``contact_vertices``
   region vertices (pads, palm) with the smallest ``d``, ``w_contact * sum relu(d -
   contact_margin)^2``; only the closest few, so the grasp closes where it already nearly
-  touches and is not flattened onto the surface;
+  touches and is not flattened onto the surface; and (``keep_contact_vertices``, off by
+  default) ``w_keep * sum relu(d - contact_margin - penetration_margin)^2`` over the region
+  vertices the generated hand had within ``contact_margin`` on those rows (a fixed set);
 * ``hand_hand``    two hands: ``w_hand_hand * sum relu(hand_hand_margin - (|v - segment| -
   radius))^2``, one hand's vertices against the other's bone capsules, both ways (the pairs
   chosen again at every re-selection);
@@ -224,7 +226,9 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     frames), their 'total', and 'objective': the same sum over frames instead of averaged
     (what the optimiser minimises: a knot's gradient then does not depend on the sequence's
     length, which the Adam ``eps`` floor relies on), 'max_penetration_mm' (deepest vertex
-    among those watched, of the frames evaluated), 'max_contact_gap_mm' (largest k-th
+    among those watched, of the frames evaluated), 'depth_sum_mm' (the watched vertices'
+    depths inside the object summed per frame, mean over frames: a proxy of the
+    intersection volume), 'max_contact_gap_mm' (largest k-th
     smallest region distance of a held hand-frame). ``stats``: also 'contact_gap_mm' (mean over
     held hand-frames within reach of the k-th smallest region distance, 0 when touching).
     ``parity`` 0 / 1: the penetration term on the even / odd frames only, doubled (a step of
@@ -255,7 +259,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     Xs = skin(b.smooth)                                                       # (R,S,3)
     kp = torch.cat([pos, Xs[:, :5]], 1)                      # joints + tips (R,21,3)
     # -- penetration (rows in buckets of similar length)
-    pen, depth_max = zero, None
+    pen, depth_max, depth_sum = zero, None, zero
     kp_o = d_kp = None
     for i, sl in enumerate(b.pen):
         if not len(sl) or (parity is not None and i != parity):
@@ -272,7 +276,9 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             mask, direction = sl.push
             g = torch.where(mask[..., None], direction, g)
             hinge = torch.relu(cfg.penetration_margin * 1e3 - d * 1e3) * sl.mask
-            depth = (torch.relu(-d * 1e3) * sl.mask).max(1).values
+            inside = torch.relu(-d * 1e3) * sl.mask
+            depth = inside.max(1).values
+            depth_sum = depth_sum + _per_seq(inside.sum(1), b.row_seq[sl.rows], S)
             m = torch.zeros(S, device=b.device).scatter_reduce(0, b.row_seq[sl.rows], depth,
                                                                "amax")
             depth_max = m if depth_max is None else torch.maximum(depth_max, m)
@@ -295,6 +301,15 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
         out["contact"] = cfg.w_contact * _per_seq(e, b.row_seq[sl.rows], S)
     else:
         out["contact"] = zero
+    if len(b.keep):     # the generated hand's own contact, kept within the margin
+        sl = b.keep
+        p = skin_obj(sl)
+        d, g = _distances(b, sl, p)
+        # (+ penetration_margin: the push out to that margin does not pull them back)
+        reach = (cfg.contact_margin + cfg.penetration_margin) * 1e3
+        hinge = torch.relu(d * 1e3 - reach) * sl.mask
+        out["contact"] = out["contact"] + cfg.w_keep * _per_seq(
+            _hinge_energy(hinge, p, g), b.row_seq[sl.rows], S)
     # -- smoothness of the correction: joints and the smooth vertices (every row, in order)
     corr = torch.cat([pos, Xs], 1) * 1e3 - b.track0
     vel = corr[1:] - corr[:-1]
@@ -331,6 +346,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     out = {k: v if k == "objective" else v / frames for k, v in out.items()}
     out["total"] = sum(out[k] for k in TERMS)
     out["max_penetration_mm"] = zero if depth_max is None else depth_max
+    out["depth_sum_mm"] = depth_sum / frames * (1.0 if parity is None else 2.0)
     out["max_contact_gap_mm"] = zero if near is None else zero.scatter_reduce(
         0, b.row_seq[b.contact.rows], torch.relu(near[:, -1]), "amax")
     if stats:

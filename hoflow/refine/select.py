@@ -22,7 +22,8 @@ from torch import Tensor
 
 from hoflow.refine.rig import CAPSULE_SEGMENTS, skin_slots
 
-__all__ = ["Slots", "make_slots", "vertex_bounds", "select", "SEGMENT_SAMPLES"]
+__all__ = ["Slots", "make_slots", "vertex_bounds", "segment_samples", "sample_bounds", "select",
+           "SEGMENT_SAMPLES"]
 
 SEGMENT_SAMPLES = 9
 _SKIN_SLACK = 0.004    # m: how far skinning may move a vertex from its rest bone distance
@@ -113,27 +114,43 @@ def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
     return out
 
 
-def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
-    """(R,V) lower bounds (metres) of every vertex's signed distance to the object, from
-    the SDF at 9 points along each bone segment (see the module docstring). ``kp`` (R,21,3):
-    joints + tips, world."""
+def segment_samples(kp: Tensor) -> tuple[Tensor, Tensor]:
+    """:data:`SEGMENT_SAMPLES` points along each bone segment (R,C,F,3) of keypoints ``kp``
+    (R,21,3), and half their spacing (R,C) (metres)."""
     seg = torch.as_tensor(CAPSULE_SEGMENTS, device=kp.device)
     a, c = kp[:, seg[:, 0]], kp[:, seg[:, 1]]                                  # (R,C,3)
     f = torch.linspace(0, 1, SEGMENT_SAMPLES, device=kp.device)
     pts = a[:, :, None] + f[:, None] * (c - a)[:, :, None]                     # (R,C,F,3)
-    R, C = a.shape[:2]
+    return pts, 0.5 * (c - a).norm(dim=-1) / (SEGMENT_SAMPLES - 1)
+
+
+def sample_bounds(d: Tensor, half: Tensor, sid: Tensor, frac: Tensor, rad: Tensor) -> Tensor:
+    """(R,V) lower bounds of a 1-Lipschitz distance (an SDF, a distance to capsules) at every
+    vertex, from its values ``d`` (R,C*F) at the samples of :func:`segment_samples` (spacing
+    ``half`` (R,C)): a vertex lies within ``sqrt(radius^2 + half^2)`` (+ the skinning
+    slack) of the sample nearest its bone point. ``sid`` / ``frac`` / ``rad`` (R,V) or (V,):
+    the vertices' segments, fractions along them and rest radii (:class:`HandRig`)."""
+    R = len(d)
+    sid, frac, rad = (t.expand(R, -1) for t in (sid, frac, rad))
+    k = (frac * (SEGMENT_SAMPLES - 1)).round().long()                          # (R,V)
+    ds = d.gather(1, sid * SEGMENT_SAMPLES + k)
+    return ds - torch.sqrt(rad ** 2 + half.gather(1, sid) ** 2) - _SKIN_SLACK
+
+
+def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
+    """(R,V) lower bounds (metres) of every vertex's signed distance to the object, from
+    the SDF at 9 points along each bone segment (see the module docstring). ``kp`` (R,21,3):
+    joints + tips, world."""
+    pts, half = segment_samples(kp)
+    R, C = half.shape
     fr = b.row_objframe
     p = b.to_object(pts.reshape(R, -1, 3), fr, oR, ot)
     obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
     d = b.bank.value_grad(p.reshape(-1, 3), obj, gradient=False)[0]
-    d = d.view(R, C * SEGMENT_SAMPLES)
-    half = 0.5 * (c - a).norm(dim=-1) / (SEGMENT_SAMPLES - 1)                  # (R,C)
     rig = lambda name: torch.stack([getattr(b.rigs[s], name) for _, s in b.tracks]
                                    )[b.row_track]                              # noqa: E731
-    sid, frac, rad = rig("vertex_segment"), rig("vertex_fraction"), rig("vertex_radius")
-    k = (frac * (SEGMENT_SAMPLES - 1)).round().long()                          # (R,V)
-    ds = d.gather(1, sid * SEGMENT_SAMPLES + k)
-    return ds - torch.sqrt(rad ** 2 + half.gather(1, sid) ** 2) - _SKIN_SLACK
+    return sample_bounds(d.view(R, C * SEGMENT_SAMPLES), half, rig("vertex_segment"),
+                         rig("vertex_fraction"), rig("vertex_radius"))
 
 
 def _bones(b, sl: Slots) -> Slots:

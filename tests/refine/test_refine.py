@@ -233,6 +233,44 @@ def test_reselection_schedule(hand, monkeypatch, every):
     real = core.reselect
     monkeypatch.setattr(core, "reselect", lambda b, x: (calls.append(1), real(b, x)))
     refine(make_scene(hand, gap=-0.008, moving=False), hand, reselect_every=every,
-           adam_until=0.0, iterations=30, lbfgs_steps=5, final_full_steps=5)
+           adam_until=0.0, iterations=30, lbfgs_steps=5, final_full_steps=5,
+           extra_iterations=0)
     adam = {k for k in range(1, 25) if k % every == 0} | {25 - 5}
     assert len(calls) == len(adam) + 2
+
+
+def test_second_round_refines_only_the_sequences_still_deep(hand):
+    # 4 iterations leave a hand pushed 2 cm into a held sphere still deep inside; the second
+    # round takes it out, and leaves the batch's other sequence (1 cm away: never inside) as
+    # the first round did
+    deep = make_scene(hand, gap=-0.02, moving=True)
+    away = make_scene(hand, gap=0.01, moving=False)
+    first = refine_sequences([deep, away], {"right": hand},
+                             RefineConfig(iterations=4, extra_iterations=0))
+    both = refine_sequences([deep, away], {"right": hand},
+                            RefineConfig(iterations=4, extra_iterations=20, extra_depth_sum=0.001))
+    assert sphere_distance(first[0].sequence, hand).min() < -0.005
+    assert sphere_distance(both[0].sequence, hand).min() > -0.001
+    assert both[0].iterations == 24 and both[0].sequence.metadata["refine"]["summary"][
+        "second_round"]
+    assert both[1].iterations == 4 and not both[1].sequence.metadata["refine"]["summary"][
+        "second_round"]
+    np.testing.assert_array_equal(hand_vertices(both[1].sequence, hand),
+                                  hand_vertices(first[1].sequence, hand))
+
+
+def test_kept_contact_stays_near_the_surface(hand):
+    # a flat hand 4 mm inside a held sphere: pushed out, the region vertices that the
+    # generated hand had within contact_margin stay near the surface with keep_contact_vertices
+    # (the farthest at 7.5 mm; 22 mm without: only the k closest are pulled then)
+    from hoflow.hands.regions import contact_regions
+
+    seq = make_scene(hand, gap=-0.004, moving=True)
+    reg = contact_regions(hand)["all"]
+    near = sphere_distance(seq, hand)[:, reg] < RefineConfig().contact_margin
+    far = {}
+    for n in (0, 60):
+        d = sphere_distance(refine(seq, hand, keep_contact_vertices=n).sequence, hand)
+        assert d.min() > -0.001
+        far[n] = d[:, reg][near].max()
+    assert far[60] < 0.009 < 0.015 < far[0]
