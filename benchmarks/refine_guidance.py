@@ -30,7 +30,8 @@ import time
 import numpy as np
 import torch
 
-from benchmarks.common import Table, command_line, machine_info, render_report, save_report
+from benchmarks.common import (Table, busy_warning, command_line, machine_info, render_report,
+                               save_report)
 
 FAMILIES = ("mug", "bottle", "box")
 PROMPTS = ("pick up the {}", "lift the {} and put it down")
@@ -177,21 +178,21 @@ def main(argv=None) -> int:
                    setup[name] / len(objs)])
     notes += [
         f"{n} sequences of 160 frames: {len(FAMILIES)} built-in objects x {len(PROMPTS)} "
-        f"prompts x {K} samples, seed {args.seed}; bundled 'small' model, fp32 sampler, CPU.",
+        f"prompts x {K} samples, seed {args.seed}; bundled 'small' model, its default sampler in fp32, CPU.",
         "IV / ID / CR / Phy: SequenceEvaluator, exact protocol, built-in right hand, mean "
         "over sequences; SD_rms: per prompt over its samples (frames [::10]), mean of prompts.",
         f"s/seq: least of {args.repeats} timed runs of each stage (after one warm-up "
         "sampling run; the first refinement run warms it up too): sampling + decode, "
         "+ guidance + refinement. setup s/object: the one-off per mesh, not in s/seq "
         f"(guidance: a {args.grid}^3 SDFGrid volume; refinement: hoflow.refine's 2 mm "
-        "lattice, cached per mesh). The machine was SHARED with other helpers' jobs (2 "
-        "cores, load ~4): timings are noisy, compare ratios, not absolutes.",
-        "hoflow.refine was still being changed by another helper while this benchmark was "
-        "written: the refine / both rows are its state at the time stamp above.",
+        "lattice, cached per mesh).",
         f"guidance settings: last={args.last} iterations, steps={args.steps}, lr={args.lr} "
         f"token std, margin={args.margin} m, contact weight {args.contact}, frame stride "
         f"{args.stride}; refinement: default RefineConfig.",
     ]
+    busy = busy_warning()
+    if busy:
+        notes.append(busy)
     text = render_report("Sampling-time guidance vs refinement (issue 17)", [("Rows", table)],
                          command=command_line(sys.argv if argv is None else
                                               ["refine_guidance", *argv]),

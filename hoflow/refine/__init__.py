@@ -14,10 +14,11 @@ hand-hand penetration (one hand's vertices against the other's bone capsules), s
 the correction (velocity and acceleration of joints and vertices), and a prior that keeps the
 result near the generated parameters and inside the model's joint limits. Adam (default) or
 L-BFGS; the hand is skinned only at the vertices each term needs (:mod:`.rig`), which is what
-keeps a one-hand 160-frame sequence at ~0.75 s on one core of the 2-core CPU
-(``benchmarks/refine.py``; held-out samples, ``benchmarks/refine_heldout.py``, take longer:
-more of the hand is inside the object, and about one in five is still deep inside after the
-first round and gets a second one, :func:`~hoflow.refine.core.refine_sequences`).
+keeps a one-hand 160-frame sequence at ~0.75-1.5 s on one core of the 2-core CPUs here
+(two VMs of the same name; ``benchmarks/refine.py``). Held-out samples
+(``benchmarks/refine_heldout.py``) take longer: more of the hand is inside the object, and
+about one in five is still deep inside after the first round and gets a second one
+(:func:`~hoflow.refine.core.refine_sequences`).
 
 * :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
 * :mod:`.batch`  — rows, pairs and held frames of one batch

@@ -37,7 +37,8 @@ class RefineResult:
     value per frame (the weighted terms of :mod:`hoflow.refine.energy`: 'penetration',
     'contact', 'hand_hand', 'velocity', 'acceleration', 'prior', 'joint_limits', 'object',
     their 'total'; and the diagnostics, in mm, from the refinement's own lattice:
-    'max_penetration_mm' (deepest watched hand vertex), 'contact_gap_mm' / 'max_contact_gap_mm'
+    'max_penetration_mm' (deepest watched hand vertex), 'depth_sum_mm' (watched vertices'
+    depths summed per frame), 'contact_gap_mm' / 'max_contact_gap_mm'
     (mean / largest over held hand-frames of the k-th smallest region distance));
     ``seconds``: this sequence's share of its batch's wall time (lattice build included);
     ``iterations``: energy evaluations with a gradient spent on it (its batch's first round,
@@ -174,12 +175,16 @@ def _refine_batch(seqs, hands, cfg: RefineConfig, device, seed, tick) -> list[Re
         before.pop("objective")
     steps = _optimise(b, x, cfg, tick) if cfg.iterations else 0
     per_seq, again = [steps] * len(seqs), []
+    with torch.no_grad():
+        after = evaluate(b, x, cfg, stats=True)
     if cfg.iterations and cfg.extra_iterations:
-        extra, again = _second_round(b, x, seqs, hands, object_ids, cfg, device)
+        extra, again = _second_round(b, x, seqs, hands, object_ids, cfg, device,
+                                     after["depth_sum_mm"])
         for i in again:
             per_seq[i] += extra
     with torch.no_grad():
-        after = evaluate(b, x, cfg, stats=True)
+        if again:
+            after = evaluate(b, x, cfg, stats=True)
         after.pop("objective")
         new = _write_back(b, x, seqs, cfg, before, after, per_seq, set(again), seed)
     seconds = time.perf_counter() - t0
@@ -265,15 +270,14 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
 
 
 def _second_round(b: Batch, x: Variables, seqs, hands, object_ids, cfg: RefineConfig,
-                  device) -> tuple[int, list[int]]:
+                  device, depth: torch.Tensor) -> tuple[int, list[int]]:
     """``extra_iterations`` more for the sequences whose watched vertices are still, summed,
-    deeper than ``extra_depth_sum`` per frame (a proxy of the intersection volume): a batch of their own (the same generated motion, so the same
-    prior, held frames and contact rows) whose corrections start where ``x`` left them and
-    are copied back into ``x`` (Adam from ``extra_lr_fraction * lr``: the hand is nearer
-    its solution than at the start). Returns the evaluations spent on each of them and their
-    indices (0, [] when none is that deep)."""
-    with torch.no_grad():
-        depth = evaluate(b, x, cfg)["depth_sum_mm"]
+    deeper than ``extra_depth_sum`` per frame (``depth`` (S,) mm, :func:`evaluate`'s
+    'depth_sum_mm': a proxy of the intersection volume): a batch of their own (the same
+    generated motion, so the same prior, held frames and contact rows) whose corrections
+    start where ``x`` left them and are copied back into ``x`` (Adam from
+    ``extra_lr_fraction * lr``: the hand is nearer its solution than at the start). Returns
+    the evaluations spent on each of them and their indices (0, [] when none is that deep)."""
     again = torch.nonzero(depth > cfg.extra_depth_sum * 1e3).flatten()
     if not len(again):
         return 0, []

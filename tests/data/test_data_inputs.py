@@ -124,7 +124,9 @@ def _group_alive(pgid: int) -> bool:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_while_synth_workers_start_gives_no_worker_tracebacks(tmp_path, sig):
     cmd = [sys.executable, "-m", "hoflow", "data", "synth", "--out", str(tmp_path / "s"),
-           "--num-objects", "4", "--per-object", "1", "--workers", "2", "--quiet"]
+           "--num-objects", "24", "--per-object", "2", "--workers", "2", "--quiet"]
+    # (a job of minutes, signalled within seconds: with 4 sequences a loaded machine could
+    # finish the job before this test, polling /proc, had seen both workers)
     # its own process group, as a shell job: the signal reaches the parent and every worker
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
