@@ -124,12 +124,13 @@ def _group_alive(pgid: int) -> bool:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_while_synth_workers_start_gives_no_worker_tracebacks(tmp_path, sig):
     cmd = [sys.executable, "-m", "hoflow", "data", "synth", "--out", str(tmp_path / "s"),
-           "--num-objects", "24", "--per-object", "2", "--workers", "2", "--quiet"]
-    # (a job of minutes, signalled within seconds: with 4 sequences a loaded machine could
-    # finish the job before this test, polling /proc, had seen both workers)
+           "--num-objects", "4", "--per-object", "1", "--workers", "2", "--quiet"]
     # its own process group, as a shell job: the signal reaches the parent and every worker
+    # SIGINT as in a terminal: a suite started in the background by a shell script inherits
+    # it ignored (POSIX: asynchronous commands without job control), and so would the job
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 60
         while len(_pool_workers(proc.pid)) < 2 and time.time() < deadline and \
