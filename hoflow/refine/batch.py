@@ -29,6 +29,7 @@ from torch import Tensor
 from hoflow.config.refine import RefineConfig
 from hoflow.refine.rig import (CAPSULE_SEGMENTS, HandRig, forward_kinematics, joint_params,
                                outer_weights, segment_distance, skin_slots, unpose_lbs)
+from hoflow.refine.select import _sdf as sdf_of_slots
 from hoflow.refine.select import Slots, make_slots, sample_bounds, segment_samples, select
 from hoflow.refine.sdf import SDFBank
 from hoflow.rotations import axis_angle_to_matrix
@@ -249,10 +250,8 @@ class Batch:
         if not n or not len(contact):
             return self.fill(make_slots(z, z, x=torch.zeros(0, 3, device=dev))[0])
         with torch.no_grad():
-            p = self.to_object(contact.x_ref, self.row_objframe[contact.rows])
-            obj = self.frame_obj[self.row_objframe[contact.rows]][:, None].expand(p.shape[:2])
-            d = self.bank.value_grad(p.reshape(-1, 3), obj.reshape(-1), gradient=False)[0]
-            d = torch.where(contact.mask > 0, d.view(p.shape[:2]), torch.inf)
+            d = sdf_of_slots(self, contact, contact.x_ref, self.obj_R0, self.obj_t0)
+            d = torch.where(contact.mask > 0, d, torch.inf)
             near, idx = d.topk(min(n, d.shape[1]), dim=1, largest=False)
             ok = near < self.cfg.contact_margin
             rows = contact.rows[:, None].expand_as(idx)[ok]
