@@ -78,18 +78,34 @@ def time_call(fn: Callable[[], object], *, warmup: int = 1, repeats: int = 3,
     return Timing(min(times), sum(times) / len(times), len(times))
 
 
-def matmul_peak(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 3,
-                device: torch.device | str = "cpu") -> float:
-    """Achieved FLOP/s of an n x n x n matmul (2 n^3 FLOPs), best of ``repeats``.
+def matmul_peak_sized(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 3,
+                      device: torch.device | str = "cpu", max_seconds: float = 0.5
+                      ) -> tuple[float, int]:
+    """(achieved FLOP/s, size used) of an m x m x m matmul (2 m^3 FLOPs), best of ``repeats``,
+    with m the largest of 256, 512, ..., ``n`` whose single call stays under ``max_seconds``.
 
     bf16 on CPU goes through oneDNN (AMX on Sapphire Rapids and later); this is the ceiling
-    the sampler's achieved FLOP/s is compared against.
+    the sampler's achieved FLOP/s is compared against. Without AVX512-BF16 / AMX a bf16
+    2048^3 matmul takes ~40 s on a 2-core EPYC (measured): the size steps down instead.
     """
     g = torch.Generator().manual_seed(0)
-    a = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
-    b = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
-    t = time_call(lambda: a @ b, warmup=1, repeats=repeats, device=device)
-    return 2.0 * n ** 3 / t.best
+    m = min(256, n)
+    while True:
+        a = torch.randn(m, m, generator=g).to(device=device, dtype=dtype)
+        b = torch.randn(m, m, generator=g).to(device=device, dtype=dtype)
+        t = time_call(lambda: a @ b, warmup=1, repeats=1, device=device)
+        # the next size costs 8x: grow only while that stays within the budget
+        if 2 * m > n or t.best * 8 > max_seconds:
+            break
+        m *= 2
+    t = time_call(lambda: a @ b, warmup=0, repeats=repeats, device=device)
+    return 2.0 * m ** 3 / t.best, m
+
+
+def matmul_peak(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 3,
+                device: torch.device | str = "cpu", max_seconds: float = 0.5) -> float:
+    """Achieved FLOP/s of :func:`matmul_peak_sized`."""
+    return matmul_peak_sized(dtype, n, repeats, device, max_seconds)[0]
 
 
 # =============================================================================================

@@ -27,8 +27,8 @@ import time
 import torch
 
 from benchmarks.common import (Table, busy_warning, command_line, fmt, fmt_flops, machine_info,
-                               matmul_peak, render_report, resolve_device, save_report, sync,
-                               time_call)
+                               matmul_peak_sized, render_report, resolve_device, save_report,
+                               sync, time_call)
 from benchmarks.sampler_variants import (LeverSampler, default_reference_solver, mardm_counts,
                                          reference_sample_tokens)
 from benchmarks.sampling_models import make_inputs, random_model, seq_flops
@@ -316,11 +316,11 @@ def main(argv=None) -> int:
         b.models["tiny"] = random_model("tiny", dev, token_dim=32)
     machine = machine_info(dev)
     print(machine, flush=True)
-    b.peak["fp32"] = matmul_peak(torch.float32, device=dev)
-    b.peak["bf16"] = matmul_peak(torch.bfloat16, device=dev)
-    peaks = Table(["dtype", "matmul 2048^3 (best of 3)"])
-    for k in ("fp32", "bf16"):
-        peaks.add([k, fmt_flops(b.peak[k]) + "FLOP/s"])
+    peaks = Table(["dtype", "matmul n^3, n <= 2048 (best of 3)", "n"])
+    for k, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        # the largest power-of-2 size whose call takes < 0.5 s (bf16 without AMX is slow)
+        b.peak[k], n = matmul_peak_sized(dtype, n=512 if args.quick else 2048, device=dev)
+        peaks.add([k, fmt_flops(b.peak[k]) + "FLOP/s", n])
     sections, notes = [("Matmul peak", peaks)], []
     if overrides_note:
         notes.append(overrides_note)

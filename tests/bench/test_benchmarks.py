@@ -37,6 +37,10 @@ def test_time_call_counts_and_report(tmp_path):
     t = common.time_call(lambda: calls.append(1), warmup=2, repeats=3)
     assert len(calls) == 5 and t.repeats == 3 and 0 <= t.best <= t.mean
     assert common.matmul_peak(torch.float32, n=64, repeats=1) > 0
+    # the size steps up by 2x only while the next call (8x the work) fits the budget
+    assert common.matmul_peak_sized(torch.float32, n=64, repeats=1)[1] == 64
+    assert common.matmul_peak_sized(torch.float32, n=1024, repeats=1, max_seconds=0)[1] == 256
+    assert common.matmul_peak_sized(torch.float32, n=512, repeats=1, max_seconds=1e9)[1] == 512
     text = common.render_report("T", [("S", t)], command="python -m benchmarks.x --quick",
                                 machine=common.machine_info())
     assert "Command: `python -m benchmarks.x --quick`" in text and "torch" in text
