@@ -41,7 +41,7 @@ SETTINGS = {   # name -> RefineConfig overrides
     "previous default (lr 0.003, 12 contact vertices, 30)": {
         "lr": 0.003, "lbfgs_steps": 10, "w_penetration": 10.0, "w_hand_hand": 10.0,
         "penetration_margin": 0.0005, "contact_margin": 0.003, "contact_vertices": 12,
-        "keep_depth": 0.0, "hand_hand_margin": 0.001},
+        "keep_depth": None, "hand_hand_margin": 0.001},
 }
 _PROMPT = "pick up the {}"
 

@@ -75,7 +75,9 @@ class RefineConfig:
     extra_depth_sum: float = 0.004
     extra_lr_fraction: float = 0.5
     # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
-    w_penetration: float = 30.0       # sum over hand vertices of relu(margin - d)^2
+    # 60 (was 30) with contact_vertices_max 60: more vertices pulled in need a firmer push
+    # out (258 held-out samples: IV_r 0.260 -> 0.221 cm^3, CR_r 0.0156 -> 0.0187)
+    w_penetration: float = 60.0       # sum over hand vertices of relu(margin - d)^2
     w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
     w_keep: float = 10.0              # sum over the kept contact vertices of relu(d - m')^2
     w_hand_hand: float = 30.0         # sum over vertices of relu(margin - capsule distance)^2
@@ -94,16 +96,24 @@ class RefineConfig:
     # k: the closest region vertices pulled, per hand+frame (a good synthetic grasp of a 4 cm
     # ball has ~33 within 4 mm: more would drag a resting hand)
     contact_vertices: int = 30
+    # more on rows where the generated hand has more region vertices within contact_margin
+    # (or inside): k = that count, clamped to [contact_vertices, contact_vertices_max]
+    # (0: k is contact_vertices everywhere). A generated wrap grasp keeps more of its wrap
+    # (the ground truth's held frames have a median 54 vertices within 4.5 mm); a resting
+    # hand with few vertices that close keeps k = contact_vertices and is not dragged
+    contact_vertices_max: int = 60
     # and on the same rows, up to this many region vertices that the generated hand has within
     # contact_margin (or inside the object) are kept within contact_margin +
     # penetration_margin (weight w_keep): pushed out, a grasp stays as closed as it was
     # generated instead of only its k closest vertices touching. Off (0) by default: on 32
     # held-out samples 60 (w_keep 1) raised CR_r 0.0152 -> 0.0192 but IV_r 0.31 -> 0.53 cm^3
     keep_contact_vertices: int = 0
-    # frames (held or not) where the generated hand's contact regions are at least this deep
-    # inside the object get the contact term too: pushed out, the hand stays at the surface
-    # instead of ending wherever the push left it (0: held frames only)
-    keep_depth: float = 0.005
+    # frames (held or not) where the generated hand's contact regions reach d <= -keep_depth
+    # (positive: at least this deep inside the object; negative: within -keep_depth of its
+    # surface) get the contact term too: the hand stays at the surface where it was
+    # generated touching it, instead of ending wherever the push out left it (None: held
+    # frames only)
+    keep_depth: float | None = 0.005
     hand_hand_margin: float = 0.002   # one hand's vertices vs the other's (inner) bone capsules
     moving_speed: float = 0.03        # object surface speed above which it moves (m/s)
     hold_padding: float = 0.15        # s: held frames extend this far around moving ones
@@ -121,13 +131,14 @@ class RefineConfig:
         """Check ranges; returns ``self`` or raises :class:`InputError` naming the field."""
         check_positive(self, source, ("iterations", "smooth_vertices", "reselect_every",
                                       "final_full_steps", "lbfgs_steps", "cpu_threads",
-                                      "extra_iterations", "keep_contact_vertices"),
+                                      "extra_iterations", "keep_contact_vertices",
+                                      "contact_vertices_max"),
                        minimum=0)
         check_positive(self, source, ("contact_vertices", "max_batch_frames", "sdf_max_points",
                                       "knot_frames"))
         check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
                        + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
-                          "keep_depth", "extra_depth_sum",
+                          "extra_depth_sum",
                           "penetration_margin", "contact_margin", "hand_hand_margin",
                           "hold_padding"], minimum=0)
         for name in ("lr", "extra_lr_fraction", "adam_beta2", "penetration_band",
@@ -140,6 +151,9 @@ class RefineConfig:
         if self.optimizer not in OPTIMIZERS:
             raise InputError(source, "optimizer", " or ".join(map(repr, OPTIMIZERS)),
                              got=repr(self.optimizer))
+        if self.keep_depth is not None and not -self.contact_reach < self.keep_depth < 1.0:
+            raise InputError(source, "keep_depth", "None or metres in (-contact_reach, 1)",
+                             got=self.keep_depth)
         if self.penetration_margin >= self.penetration_band:
             raise InputError(source, "penetration_band", "more than penetration_margin "
                              f"({self.penetration_margin:g} m)", got=self.penetration_band)

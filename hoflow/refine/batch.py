@@ -7,8 +7,8 @@ Then the **pairs** (row, vertex) each term looks at, chosen at the generated pos
 
 * penetration: every hand vertex within ``penetration_band`` of the object (or inside it);
 * contact: on held frames, every contact-region vertex (pads + palm) of each hand whose region
-  comes within ``contact_reach`` of the object, and on any frame where it is at least
-  ``keep_depth`` inside the object (pushed out, the hand stays at the surface);
+  comes within ``contact_reach`` of the object, and on any frame where it reaches ``d <=
+  -keep_depth`` (pushed out, the hand stays at the surface);
 * smoothness: the rig's ``smooth_ids`` vertices of every row (with the 16 joints);
 * hand-hand (two hands): vertices of one hand within 6 mm of the other's capsules, at the
   start and at every re-selection (with each vertex's 2 nearest capsules): hands pushed out
@@ -227,18 +227,35 @@ class Batch:
             self.track0 = torch.cat([pos, xs], 1) * 1e3                    # (R,16+S,3) mm
             kp = torch.cat([pos, xs[:, :5]], 1)
         # contact rows: held rows whose regions come within reach at the start, and (keep_depth)
-        # every row whose regions are at least keep_depth inside the object (it keeps contact)
-        touch = self.cfg.keep_depth > 0
+        # every row whose regions reach d <= -keep_depth (it keeps the contact it has)
+        touch = self.cfg.keep_depth is not None
         self.contact_rows = torch.cat([torch.nonzero((self.row_track == t) & (
             self.row_held | touch)).flatten() for t in range(len(self.tracks))])
         self.pen, contact, dmin = select(self, params0, kp, self.obj_R0, self.obj_t0)
         keep = self.contact_rows[((dmin < self.cfg.contact_reach) & self.row_held[
-            self.contact_rows]) | (touch & (dmin <= -self.cfg.keep_depth))]
+            self.contact_rows]) | (touch & (dmin <= -(self.cfg.keep_depth or 0.0)))]
         self.contact_rows = keep
         self.contact = contact.take(torch.isin(contact.rows, keep))
+        self.row_contact_k = self._contact_counts(self.contact)
         self.keep = self._kept_contact(self.contact)
         self.hh = self._hand_hand(params0, kp)
         self._reference(params0, R_w, pos)
+
+    def _contact_counts(self, contact: Slots) -> Tensor:
+        """(R,) long: each row's k, the region vertices its contact term pulls: the generated
+        hand's watched region vertices within ``contact_margin`` (or inside), clamped to
+        [``contact_vertices``, ``contact_vertices_max``]; ``contact_vertices`` everywhere when
+        the maximum is 0."""
+        cfg = self.cfg
+        k = torch.full((self.num_rows,), cfg.contact_vertices, dtype=torch.long,
+                       device=self.device)
+        if cfg.contact_vertices_max <= cfg.contact_vertices or not len(contact):
+            return k
+        with torch.no_grad():
+            d = sdf_of_slots(self, contact, contact.x_ref, self.obj_R0, self.obj_t0)
+            n = ((d < cfg.contact_margin) & (contact.mask > 0)).sum(1)
+        k[contact.rows] = n.clamp(cfg.contact_vertices, cfg.contact_vertices_max)
+        return k
 
     def _kept_contact(self, contact: Slots) -> Slots:
         """Of each contact row's watched region vertices at the generated pose, the

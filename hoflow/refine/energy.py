@@ -8,10 +8,12 @@ generated motion:
 * ``penetration``  ``w_penetration * sum_v relu(penetration_margin - d_v)^2`` over the hand
   vertices near the object;
 * ``contact``      on held frames, for each hand within reach (and on any frame where the
-  generated hand's regions are ``keep_depth`` inside the object): the ``contact_vertices``
-  region vertices (pads, palm) with the smallest ``d``, ``w_contact * sum relu(d -
-  contact_margin)^2``; only the closest few, so the grasp closes where it already nearly
-  touches and is not flattened onto the surface; and (``keep_contact_vertices``, off by
+  generated hand's regions reach ``d <= -keep_depth``): the ``k`` region vertices (pads,
+  palm) with the smallest ``d``, ``w_contact * sum relu(d - contact_margin)^2``; only the
+  closest few, so the grasp closes where it already nearly touches and is not flattened
+  onto the surface (``k`` = ``contact_vertices``, or per row as many as the generated hand
+  has within ``contact_margin``, up to ``contact_vertices_max``: a generated wrap grasp
+  keeps its wrap, a hand resting on a few pads is not dragged); and (``keep_contact_vertices``, off by
   default) ``w_keep * sum relu(d - contact_margin - penetration_margin)^2`` over the region
   vertices the generated hand had within ``contact_margin`` on those rows (a fixed set);
 * ``hand_hand``    two hands: ``w_hand_hand * sum relu(hand_hand_margin - (|v - segment| -
@@ -290,11 +292,15 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
         sl = b.contact
         p = skin_obj(sl)
         d, g = _distances(b, sl, p)
-        k = min(cfg.contact_vertices, d.shape[1])
+        k = min(max(cfg.contact_vertices, cfg.contact_vertices_max), d.shape[1])
         with torch.no_grad():
             idx = d.topk(k, dim=1, largest=False).indices                    # (Rc,k)
             near = d.gather(1, idx) * 1e3
-            hinge = torch.relu(near - cfg.contact_margin * 1e3)
+            # each row's own k (contact_vertices_max): the columns past it are not pulled
+            kr = b.row_contact_k[sl.rows].clamp_max(k)
+            on = torch.arange(k, device=b.device)[None] < kr[:, None]
+            hinge = torch.relu(near - cfg.contact_margin * 1e3) * on
+            near = near.gather(1, (kr - 1)[:, None])                          # the k-th
             gi = g.gather(1, idx[..., None].expand(-1, -1, 3))
         pi = p.gather(1, idx[..., None].expand(-1, -1, 3))
         e = _hinge_energy(hinge, pi, gi)

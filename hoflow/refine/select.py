@@ -186,7 +186,8 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
         lb = vertex_bounds(b, kp, oR, ot)                                       # (R,V)
         # contact: the region vertices of the contact rows with the smallest bounds, skinned;
         # then the closest few
-        m = max(2 * cfg.contact_vertices, 24)
+        m = max(2 * cfg.contact_vertices, cfg.contact_vertices_max + cfg.contact_vertices // 2,
+                24)
         rows_c, verts_c, x_c, dmin = [], [], [], []
         for t_id, (_, side) in enumerate(b.tracks):
             rows = b.contact_rows[b.row_track[b.contact_rows] == t_id]

@@ -183,12 +183,68 @@ def test_pushed_into_a_still_sphere_keeps_its_contact(hand):
     assert region[:, cfg.contact_vertices - 1].max() < cfg.contact_margin + 0.0015  # (10 without)
 
 
+def test_touching_a_still_sphere_keeps_its_contact(hand):
+    # keep_depth < 0: a still object, the generated palm 2 mm from it (within -keep_depth =
+    # 3 mm: touching), its 12th closest region vertex 7 mm away: the hand closes on the
+    # sphere (its closest vertex from 2 mm to the 1 mm penetration margin, the 12th closer)
+    # without sinking in; at -keep_depth 1 mm (< the 2 mm gap), or None, the hand is not touching and
+    # stays where it is
+    from hoflow.hands.regions import contact_regions
+
+    seq = make_scene(hand, gap=0.002, moving=False)
+    regions = contact_regions(hand)["all"]
+    k = 12
+    kth = lambda d: np.sort(d[:, regions], axis=1)[:, k - 1]     # noqa: E731
+    before = kth(sphere_distance(seq, hand))
+    assert before.min() > 0.0069
+    # (alternate_frames off: with it the clip's last frame, an odd knot of its own, is pushed
+    # out on every other step and ends 4.5 mm away at w_penetration 60; 160-frame sequences
+    # have one such frame in 160)
+    r = refine(seq, hand, keep_depth=-0.003, contact_vertices=k, alternate_frames=False)
+    assert r.sequence.metadata["refine"]["summary"]["held_frames"] == 0
+    d = sphere_distance(r.sequence, hand)
+    assert d.min() > -0.001 and d.min(axis=1).max() < 0.0015
+    assert (kth(d) < before - 0.0002).all()
+    for keep_depth in (-0.001, None):
+        out = refine(seq, hand, keep_depth=keep_depth, contact_vertices=k).sequence
+        move = np.linalg.norm(hand_vertices(out, hand) - hand_vertices(seq, hand), axis=-1)
+        assert move.max() < 1e-4, keep_depth
+
+
 def test_keep_depth_leaves_a_hand_that_does_not_touch(hand):
     # 1 cm from a still object: not touching, so keep_depth adds nothing; the hand stays
     seq = make_scene(hand, gap=0.01, moving=False)
     r = refine_sequences([seq], {"right": hand}, RefineConfig(keep_depth=0.001))[0]
     move = np.linalg.norm(hand_vertices(r.sequence, hand) - hand_vertices(seq, hand), axis=-1)
     assert move.max() < 1e-4
+
+
+@pytest.mark.parametrize("k_max", [0, 60])
+def test_each_contact_row_pulls_as_many_as_the_generated_hand_touches(hand, resting_grasp,
+                                                                      k_max):
+    # contact_vertices_max: a contact row's k is the count of region vertices that the
+    # generated hand has within contact_margin of the object (here the closed-form sphere
+    # distance; the batch reads its SDF lattice: +-2 at the threshold), clamped to
+    # [contact_vertices, contact_vertices_max]; 0: contact_vertices on every row
+    import dataclasses
+
+    from hoflow.hands.regions import contact_regions
+    from hoflow.refine.batch import Batch
+    from hoflow.refine.core import _rig, object_lattice
+    from hoflow.refine.sdf import SDFBank
+
+    seq, radius = resting_grasp
+    seq = dataclasses.replace(seq, object=sphere(radius + 0.002))    # the grasp 2 mm in
+    cfg = RefineConfig(contact_vertices_max=k_max)
+    b = Batch([seq], {"right": _rig(hand, cfg, "cpu")}, {"right": hand},
+              SDFBank([object_lattice(seq.object, cfg)]), [0], cfg)
+    d = sphere_distance(seq, hand, radius + 0.002)[:, contact_regions(hand)["all"]]
+    count = (d < cfg.contact_margin).sum(1)
+    assert 30 < count.min() and count.max() < 60                  # between the bounds
+    want = np.clip(count, cfg.contact_vertices, max(k_max, cfg.contact_vertices))
+    assert len(b.contact_rows) == len(count)                       # held: every frame
+    got = b.row_contact_k[b.contact_rows].numpy()
+    assert np.abs(got - want[b.row_frame[b.contact_rows].numpy()]).max() <= 2
 
 
 def test_hands_that_meet_during_refinement_are_watched():
@@ -242,13 +298,15 @@ def test_reselection_schedule(hand, monkeypatch, every):
 def test_second_round_refines_only_the_sequences_still_deep(hand):
     # 4 iterations leave a hand pushed 2 cm into a held sphere still deep inside; the second
     # round takes it out, and leaves the batch's other sequence (1 cm away: never inside) as
-    # the first round did
+    # the first round did (the second round's Adam from the full lr: from half of it, 20
+    # steps end 1.5 mm inside at w_penetration 60, 30 steps 1.3 mm)
     deep = make_scene(hand, gap=-0.02, moving=True)
     away = make_scene(hand, gap=0.01, moving=False)
     first = refine_sequences([deep, away], {"right": hand},
                              RefineConfig(iterations=4, extra_iterations=0))
     both = refine_sequences([deep, away], {"right": hand},
-                            RefineConfig(iterations=4, extra_iterations=20, extra_depth_sum=0.001))
+                            RefineConfig(iterations=4, extra_iterations=20, extra_depth_sum=0.001,
+                                         extra_lr_fraction=1.0))
     assert sphere_distance(first[0].sequence, hand).min() < -0.005
     assert sphere_distance(both[0].sequence, hand).min() > -0.001
     assert both[0].iterations == 24 and both[0].sequence.metadata["refine"]["summary"][
