@@ -76,7 +76,8 @@ class RefineConfig:
     extra_lr_fraction: float = 0.5
     # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
     # 60 (was 30) with contact_vertices_max 60: more vertices pulled in need a firmer push
-    # out (258 held-out samples: IV_r 0.260 -> 0.221 cm^3, CR_r 0.0156 -> 0.0187)
+    # out (258 held-out samples: IV_r 0.260 -> 0.221 cm^3, CR_r 0.0156 -> 0.0187;
+    # benchmarks/results/refine_heldout.md, fifth session)
     w_penetration: float = 60.0       # sum over hand vertices of relu(margin - d)^2
     w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
     w_keep: float = 10.0              # sum over the kept contact vertices of relu(d - m')^2

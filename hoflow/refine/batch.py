@@ -42,10 +42,14 @@ _SPEED_WINDOW = 5        # frames averaged in the object speed
 
 
 def knots(T: int, spacing: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Linear interpolation of ``T`` frames between knots every ``spacing`` frames (and at the
-    last frame): (left knot (T,), right knot (T,), weight of the right knot (T,)), knot
+    """Linear interpolation of ``T`` frames between knots every ``spacing`` frames and at the
+    last frame: (left knot (T,), right knot (T,), weight of the right knot (T,)), knot
     indices from 0."""
-    pos = np.unique(np.r_[np.arange(0, T, spacing), T - 1])
+    pos = np.arange(0, T, spacing)
+    # the last frame is a knot; when it would follow the previous knot by a single frame, it
+    # replaces that knot: a knot of one frame was pushed and pulled unlike its neighbours
+    # (alternating penetration frames), and the refined hand jumped on the last frame
+    pos = np.unique(np.r_[pos[:-1] if len(pos) > 1 and T - 1 - pos[-1] == 1 else pos, T - 1])
     t = np.arange(T)
     if len(pos) == 1:
         z = np.zeros(T, np.int64)

@@ -92,3 +92,30 @@ def test_contact_regions_face_the_palm_side(side):
         assert int(hand.tip_vertex_ids[i]) in reg[f]
     assert set(reg["all"]) == set(np.concatenate([reg[k] for k in reg if k != "all"]))
     assert skinning_weights(hand).shape == (hand.num_vertices, 16)
+
+
+@pytest.mark.parametrize("spacing", [1, 2, 3, 4])
+def test_knots_interpolate_frames_and_no_knot_sees_a_single_frame(spacing):
+    # the correction at frame t is knot values mixed linearly: frame indices themselves
+    # (a linear function) are reproduced exactly, the first and last frames are knots, and
+    # with spacing >= 2 every knot weighs on at least 2 frames (a knot of one frame, e.g. the
+    # last one of a 160-frame clip after a knot at 158, was pushed and pulled unlike its
+    # neighbours: the refined wrist's acceleration at the last frame was a median 2.3x the
+    # raw motion's on 30 held-out samples)
+    from hoflow.refine.batch import knots
+
+    for T in range(1, 40):
+        left, right, a = knots(T, spacing)
+        knot_frame = np.zeros(int(right.max()) + 1)
+        for t in range(T):                                   # knots sit on frames
+            if a[t] == 0:
+                knot_frame[left[t]] = t
+        knot_frame[right[-1]] = T - 1
+        np.testing.assert_allclose(knot_frame[left] * (1 - a) + knot_frame[right] * a,
+                                   np.arange(T), atol=1e-12)
+        assert a[0] == 0 and left[0] == 0
+        if T >= 3 and spacing >= 2:
+            weight = np.zeros(len(knot_frame))
+            np.add.at(weight, left, (1 - a) > 0)
+            np.add.at(weight, right, a > 0)
+            assert weight.min() >= 2, (T, spacing, weight)
