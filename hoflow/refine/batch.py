@@ -240,39 +240,42 @@ class Batch:
             self.contact_rows]) | (touch & (dmin <= -(self.cfg.keep_depth or 0.0)))]
         self.contact_rows = keep
         self.contact = contact.take(torch.isin(contact.rows, keep))
-        self.row_contact_k = self._contact_counts(self.contact)
-        self.keep = self._kept_contact(self.contact)
+        d0 = None                 # the contact slots' distances at the generated pose
+        if len(self.contact):
+            with torch.no_grad():
+                d0 = sdf_of_slots(self, self.contact, self.contact.x_ref, self.obj_R0,
+                                  self.obj_t0)
+                d0 = torch.where(self.contact.mask > 0, d0, torch.inf)
+        self.row_contact_k = self._contact_counts(self.contact, d0)
+        self.keep = self._kept_contact(self.contact, d0)
         self.hh = self._hand_hand(params0, kp)
         self._reference(params0, R_w, pos)
 
-    def _contact_counts(self, contact: Slots) -> Tensor:
+    def _contact_counts(self, contact: Slots, d: Tensor | None) -> Tensor:
         """(R,) long: each row's k, the region vertices its contact term pulls: the generated
-        hand's watched region vertices within ``contact_margin`` (or inside), clamped to
-        [``contact_vertices``, ``contact_vertices_max``]; ``contact_vertices`` everywhere when
-        the maximum is 0."""
+        hand's watched region vertices within ``contact_margin`` (or inside; ``d`` (Rc,N) their
+        distances, inf for padding), clamped to [``contact_vertices``,
+        ``contact_vertices_max``]; ``contact_vertices`` everywhere when the maximum is 0."""
         cfg = self.cfg
         k = torch.full((self.num_rows,), cfg.contact_vertices, dtype=torch.long,
                        device=self.device)
         if cfg.contact_vertices_max <= cfg.contact_vertices or not len(contact):
             return k
-        with torch.no_grad():
-            d = sdf_of_slots(self, contact, contact.x_ref, self.obj_R0, self.obj_t0)
-            n = ((d < cfg.contact_margin) & (contact.mask > 0)).sum(1)
+        n = (d < cfg.contact_margin).sum(1)
         k[contact.rows] = n.clamp(cfg.contact_vertices, cfg.contact_vertices_max)
         return k
 
-    def _kept_contact(self, contact: Slots) -> Slots:
-        """Of each contact row's watched region vertices at the generated pose, the
-        ``keep_contact_vertices`` closest that are within ``contact_margin`` of the object (or
-        inside it): the contact the generated hand has, held at the surface when the hand is
-        pushed out (a fixed set: re-skinned exactly at every refresh)."""
+    def _kept_contact(self, contact: Slots, d: Tensor | None) -> Slots:
+        """Of each contact row's watched region vertices at the generated pose (distances
+        ``d`` (Rc,N), inf for padding), the ``keep_contact_vertices`` closest that are within
+        ``contact_margin`` of the object (or inside it): the contact the generated hand has,
+        held at the surface when the hand is pushed out (a fixed set: re-skinned exactly at
+        every refresh)."""
         n, dev = self.cfg.keep_contact_vertices, self.device
         z = torch.zeros(0, dtype=torch.long, device=dev)
         if not n or not len(contact):
             return self.fill(make_slots(z, z, x=torch.zeros(0, 3, device=dev))[0])
         with torch.no_grad():
-            d = sdf_of_slots(self, contact, contact.x_ref, self.obj_R0, self.obj_t0)
-            d = torch.where(contact.mask > 0, d, torch.inf)
             near, idx = d.topk(min(n, d.shape[1]), dim=1, largest=False)
             ok = near < self.cfg.contact_margin
             rows = contact.rows[:, None].expand_as(idx)[ok]

@@ -8,7 +8,8 @@ current pose without skinning every vertex of every frame.
   below ``penetration_band`` are skinned;
 * **penetration**: of those, the vertices within ``penetration_band`` of the object;
 * **contact**: on contact rows (held frames where the hand's regions come within
-  ``contact_reach``), the ``max(2k, 24)`` region vertices closest to the object.
+  ``contact_reach``), the ``max(2k, k_max + k / 2, 24)`` region vertices closest to the
+  object (k = ``contact_vertices``, k_max = ``contact_vertices_max``).
 
 Selection runs at the start and every ``reselect_every`` steps (no gradient).
 """
