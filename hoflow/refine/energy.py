@@ -14,8 +14,9 @@ generated motion:
   onto the surface (``k`` = ``contact_vertices``, or per row as many as the generated hand
   has within ``contact_margin``, up to ``contact_vertices_max``: a generated wrap grasp
   keeps its wrap, a hand resting on a few pads is not dragged); and
-  (``keep_contact_vertices``, off by default) ``w_keep * sum relu(d - contact_margin - penetration_margin)^2`` over the region
-  vertices the generated hand had within ``contact_margin`` on those rows (a fixed set);
+  (``keep_contact_vertices``, off by default) ``w_keep * sum relu(d - contact_margin -
+  penetration_margin)^2`` over the region vertices the generated hand had within
+  ``contact_margin`` on those rows (a fixed set);
 * ``hand_hand``    two hands: ``w_hand_hand * sum relu(hand_hand_margin - (|v - segment| -
   radius))^2``, one hand's vertices against the other's bone capsules, both ways (the pairs
   chosen again at every re-selection);

@@ -187,8 +187,8 @@ def test_touching_a_still_sphere_keeps_its_contact(hand):
     # keep_depth < 0: a still object, the generated palm 2 mm from it (within -keep_depth =
     # 3 mm: touching), its 12th closest region vertex 7 mm away: the hand closes on the
     # sphere (its closest vertex from 2 mm to the 1 mm penetration margin, the 12th closer)
-    # without sinking in; at -keep_depth 1 mm (< the 2 mm gap), or None, the hand is not touching and
-    # stays where it is
+    # without sinking in; at -keep_depth 1 mm (< the 2 mm gap), or None, the hand is not
+    # touching and stays where it is
     from hoflow.hands.regions import contact_regions
 
     seq = make_scene(hand, gap=0.002, moving=False)

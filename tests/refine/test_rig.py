@@ -100,8 +100,8 @@ def test_knots_interpolate_frames_and_no_knot_sees_a_single_frame(spacing):
     # (a linear function) are reproduced exactly, the first and last frames are knots, and
     # with spacing >= 2 every knot weighs on at least 2 frames (a knot of one frame, e.g. the
     # last one of a 160-frame clip after a knot at 158, was pushed and pulled unlike its
-    # neighbours: the refined wrist's acceleration at the last frame was a median 2.3x the
-    # raw motion's on 30 held-out samples)
+    # neighbours: the refined wrist's acceleration at the last frame was a median 1.7x the
+    # raw motion's, 22.2 against 13.0 mm/frame^2, over 120 held-out hand tracks)
     from hoflow.refine.batch import knots
 
     for T in range(1, 40):
