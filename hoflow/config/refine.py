@@ -91,6 +91,12 @@ class RefineConfig:
     w_object: float = 1.0             # object correction prior (mm^2 and 100 x rad^2)
     # -- geometry ----------------------------------------------------------------------------
     penetration_margin: float = 0.001   # hand vertices are pushed to d >= this
+    # on contact rows (held frames within reach; keep_depth's frames) the push stops at this
+    # margin instead (None: penetration_margin; may be negative: a grip may sink a fraction
+    # of a mm, as the ground truth's do). Off by default: 0.5 mm (with contact_vertices_max
+    # 90) raised CR_r 0.0187 -> 0.0229 on 258 held-out samples but IV_r 0.213 -> 0.261 cm^3,
+    # and 0.5 mm alone sinks the sphere tests' hands 1.1-1.3 mm (the spec: within 1 mm)
+    contact_penetration_margin: float | None = None
     penetration_band: float = 0.008   # only vertices nearer than this (at selection) watched
     contact_margin: float = 0.004     # contact vertices are pulled to d <= this
     contact_reach: float = 0.03       # a hand farther than this from a held object is left
@@ -155,6 +161,10 @@ class RefineConfig:
         if self.keep_depth is not None and not -self.contact_reach < self.keep_depth < 1.0:
             raise InputError(source, "keep_depth", "None or metres in (-contact_reach, 1)",
                              got=self.keep_depth)
+        cpm = self.contact_penetration_margin
+        if cpm is not None and not -0.005 <= cpm < self.penetration_band:
+            raise InputError(source, "contact_penetration_margin", "None or metres in "
+                             f"[-0.005, penetration_band)", got=cpm)
         if self.penetration_margin >= self.penetration_band:
             raise InputError(source, "penetration_band", "more than penetration_margin "
                              f"({self.penetration_margin:g} m)", got=self.penetration_band)

@@ -239,6 +239,10 @@ class Batch:
         keep = self.contact_rows[((dmin < self.cfg.contact_reach) & self.row_held[
             self.contact_rows]) | (touch & (dmin <= -(self.cfg.keep_depth or 0.0)))]
         self.contact_rows = keep
+        # the penetration hinge's margin per row (contact_penetration_margin on contact rows)
+        self.row_margin = torch.full((self.num_rows,), self.cfg.penetration_margin, device=dev)
+        if self.cfg.contact_penetration_margin is not None:
+            self.row_margin[keep] = self.cfg.contact_penetration_margin
         self.contact = contact.take(torch.isin(contact.rows, keep))
         d0 = None                 # the contact slots' distances at the generated pose
         if len(self.contact):

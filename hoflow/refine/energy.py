@@ -5,8 +5,9 @@ With ``d`` the signed distance of a hand vertex to the object (from its SDF latt
 inside) and ``c`` the correction of a tracked point (joint or smoothness vertex) from the
 generated motion:
 
-* ``penetration``  ``w_penetration * sum_v relu(penetration_margin - d_v)^2`` over the hand
-  vertices near the object;
+* ``penetration``  ``w_penetration * sum_v relu(m - d_v)^2`` over the hand vertices near the
+  object, ``m`` = ``penetration_margin`` (``contact_penetration_margin`` on the contact term's
+  rows, when set);
 * ``contact``      on held frames, for each hand within reach (and on any frame where the
   generated hand's regions reach ``d <= -keep_depth``): the ``k`` region vertices (pads,
   palm) with the smallest ``d``, ``w_contact * sum relu(d - contact_margin)^2``; only the
@@ -278,7 +279,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
                 sl.push = _push_direction(b, sl, kp_o, d_kp, p, d, g)
             mask, direction = sl.push
             g = torch.where(mask[..., None], direction, g)
-            hinge = torch.relu(cfg.penetration_margin * 1e3 - d * 1e3) * sl.mask
+            hinge = torch.relu(b.row_margin[sl.rows][:, None] * 1e3 - d * 1e3) * sl.mask
             inside = torch.relu(-d * 1e3) * sl.mask
             depth = inside.max(1).values
             depth_sum = depth_sum + _per_seq(inside.sum(1), b.row_seq[sl.rows], S)

@@ -41,6 +41,26 @@ def test_pushed_into_a_held_sphere_comes_out_too(hand):
     assert d.min(axis=1).max() < 0.003
 
 
+def test_contact_rows_take_their_own_penetration_margin(hand):
+    # contact_penetration_margin -0.5 mm: on a held sphere the hand, 8 mm in, is pushed out
+    # only until its deepest vertex is about 0.5 mm inside (touching, as a real grip sinks),
+    # where the 1 mm penetration_margin (None) leaves it outside on every frame; a frame that
+    # is not a contact row (a still sphere, 3 mm in: shallower than keep_depth) keeps the
+    # 1 mm margin
+    seq = make_scene(hand, gap=-0.008, moving=True)
+    outside = sphere_distance(refine(seq, hand, contact_penetration_margin=None).sequence,
+                              hand).min(axis=1)
+    sunk = sphere_distance(refine(seq, hand, contact_penetration_margin=-0.0005).sequence,
+                           hand).min(axis=1)
+    assert (outside > 0).all()
+    assert (sunk < 0).all() and sunk.min() > -0.0015
+    still = make_scene(hand, gap=-0.003, moving=False)
+    d = sphere_distance(refine(still, hand, contact_penetration_margin=-0.0005).sequence, hand)
+    assert d.min() > 0.0005
+    with pytest.raises(InputError, match="contact_penetration_margin"):
+        RefineConfig(contact_penetration_margin=0.01).validate()
+
+
 @pytest.fixture(scope="module")
 def resting_grasp(hand):
     """A synthesised grasp of the sphere, the sphere then shrunk by the grasp's deepest
