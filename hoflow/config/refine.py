@@ -42,6 +42,12 @@ class RefineConfig:
     # (benchmarks/results/refine_heldout.md)
     lr: float = 0.01
     lr_final_fraction: float = 0.05
+    # on knots no contact row uses (nothing pulls the hand back there), each Adam step is at
+    # most what is left to fix (the farthest a watched vertex still has to go past its
+    # margin; at least 0.1 lr) and the momentum is dropped once nothing is: Adam's early
+    # steps are ~lr whatever the gradient, so a hand 3 mm inside a still object was thrown
+    # 1-2 cm off (benchmarks/results/refine_heldout.md, sixth session)
+    limit_free_steps: bool = True
     adam_beta1: float = 0.5           # little momentum: no overshoot when a hinge switches off
     adam_beta2: float = 0.99
     # Adam's eps, in energy per parameter unit: gradients well below it (a fraction of a mm of

@@ -244,6 +244,9 @@ class Batch:
         if self.cfg.contact_penetration_margin is not None:
             self.row_margin[keep] = self.cfg.contact_penetration_margin
         self.contact = contact.take(torch.isin(contact.rows, keep))
+        self.contact_knots = torch.zeros(self.num_knots, dtype=torch.bool, device=dev)
+        self.contact_knots[self.row_knots[0][keep]] = True   # the two knots of each contact row
+        self.contact_knots[self.row_knots[1][keep]] = True
         d0 = None                 # the contact slots' distances at the generated pose
         if len(self.contact):
             with torch.no_grad():

@@ -25,6 +25,7 @@ __all__ = ["RefineResult", "refine_sequences", "object_lattice"]
 _LATTICES: "OrderedDict[tuple, Lattice]" = OrderedDict()
 _LATTICE_CACHE = 8
 _RIGS: dict[tuple, HandRig] = {}
+FREE_STEP_FLOOR = 0.1   # a free knot's Adam step is at least this fraction of lr
 
 
 @dataclass
@@ -206,7 +207,8 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
 
     'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``, and
     when the last ``final_full_steps`` begin: a vertex that moved into the object unwatched
-    since the last choice is then seen by the steps that evaluate every frame).
+    since the last choice is then seen by the steps that evaluate every frame; on knots no
+    contact row uses, steps no longer than what is left to fix: :func:`_free_steps`).
     'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection (after Adam:
     one re-selection at its start, none within its few steps).
     'adam+lbfgs': Adam (robust where the push direction is corrected inside thin walls, fast
@@ -234,7 +236,7 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
                 reselect(b, x)
             # alternate even / odd frames in the penetration term, every frame at the end
             full = not cfg.alternate_frames or k == 0 or k >= n_adam - cfg.final_full_steps
-            e = evaluate(b, x, cfg, parity=None if full else k % 2)
+            e = evaluate(b, x, cfg, parity=None if full else k % 2, need=True)
             if cfg.optimizer == "adam+lbfgs":   # freeze: below on every frame seen lately
                 now = (e["max_penetration_mm"] < cfg.adam_until * 1e3) & (
                     e["max_contact_gap_mm"] < (cfg.contact_margin + cfg.adam_until) * 1e3)
@@ -245,7 +247,7 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
             for p in params:
                 p.grad = None
             e["objective"].sum().backward()
-            opt.step(active)
+            opt.step(active, _free_steps(b, e, cfg))
             done += 1
             tick(done)
         reselect(b, x)
@@ -267,6 +269,28 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
                   0 if n_adam else cfg.reselect_every)
         reselect(b, x)      # (also: the reported energies see every vertex near the object)
     return done
+
+
+def _free_steps(b: Batch, e: dict, cfg: RefineConfig) -> list | None:
+    """Adam's step limits for the knots that no contact row touches (nothing holds the hand
+    there: no contact term pulls it back), per optimised tensor: (scale (K,1), drop (K,1)) or
+    None. ``scale``: each knot's step as a fraction of ``lr``, the largest distance a watched
+    vertex of its frames still has to travel past its margin (:func:`evaluate`'s
+    'row_need_mm'), in units of lr, within [:data:`FREE_STEP_FLOOR`, 1] (1 on contact knots);
+    ``drop``: free knots with nothing left to fix, whose momentum is dropped. Why: Adam's
+    first steps are about lr each whatever the gradient's size, and its momentum carries on
+    for a few more, so a hand 3 mm inside a still object was thrown 1-2 cm off (258 held-out
+    samples: not-held frames 0-3 mm inside at the start ended a median 9.7 mm away)."""
+    if not cfg.limit_free_steps:
+        return None
+    left, right, a = b.row_knots
+    need = e["row_need_mm"]
+    k = torch.zeros(b.num_knots, device=b.device).scatter_reduce_(0, left, need, "amax")
+    k.scatter_reduce_(0, right, need * (a > 0), "amax")
+    free = ~b.contact_knots
+    scale = torch.where(free, (k / (cfg.lr * 1e3)).clamp(FREE_STEP_FLOOR, 1.0),
+                        torch.ones_like(k))
+    return [(scale[:, None], (free & (k <= 0))[:, None])] * 3 + [None, None]
 
 
 def _second_round(b: Batch, x: Variables, seqs, hands, object_ids, cfg: RefineConfig,

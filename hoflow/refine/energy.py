@@ -192,9 +192,11 @@ def _push_direction(b: Batch, sl, kp: Tensor, d_kp: Tensor, p: Tensor, d: Tensor
     return mask, g
 
 
-def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int) -> Tensor:
+def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int
+               ) -> tuple[Tensor, Tensor]:
     """Per-sequence hand-hand energy of the watched vertices ``X`` (Rh,N,3) of one hand
-    against the bone capsules (joints + tips ``kp`` (R,21,3)) of the other."""
+    against the bone capsules (joints + tips ``kp`` (R,21,3)) of the other, and each slot
+    line's largest violation of ``hand_hand_margin`` (Rh,) mm."""
     sl = b.hh
     seg = torch.as_tensor(CAPSULE_SEGMENTS, device=b.device)
     ra = sl.other
@@ -221,11 +223,11 @@ def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int) -> Te
     lin = ((X - X.detach()) - (1 - tk)[..., None] * (ak - ak.detach())
            - tk[..., None] * (ck - ck.detach()))
     e = (hinge ** 2 - 2.0 * hinge * (lin * u).sum(-1) * 1e3).sum(1)
-    return _per_seq(e, b.row_seq[sl.rows], S)
+    return _per_seq(e, b.row_seq[sl.rows], S), hinge.max(1).values
 
 
 def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
-             parity: int | None = None) -> dict[str, Tensor]:
+             parity: int | None = None, need: bool = False) -> dict[str, Tensor]:
     """Weighted energy terms per sequence, each (S,), per frame (averaged over the sequence's
     frames), their 'total', and 'objective': the same sum over frames instead of averaged
     (what the optimiser minimises: a knot's gradient then does not depend on the sequence's
@@ -233,7 +235,9 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     among those watched, of the frames evaluated), 'depth_sum_mm' (the watched vertices'
     depths inside the object summed per frame, mean over frames: a proxy of the
     intersection volume), 'max_contact_gap_mm' (largest k-th
-    smallest region distance of a held hand-frame). ``stats``: also 'contact_gap_mm' (mean over
+    smallest region distance of a held hand-frame). ``need``: also 'row_need_mm' (R,), per
+    row the largest distance a watched vertex still has to travel (past the penetration,
+    contact or hand-hand margin; of the rows evaluated). ``stats``: also 'contact_gap_mm' (mean over
     held hand-frames within reach of the k-th smallest region distance, 0 when touching).
     ``parity`` 0 / 1: the penetration term on the even / odd frames only, doubled (a step of
     the optimiser then costs about half; neighbouring frames share knots, so alternating
@@ -260,6 +264,10 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     skin_obj = lambda sl: skin_relative(rel_obj, sl.rows, sl.z)               # noqa: E731
     out: dict[str, Tensor] = {}
     zero = torch.zeros(S, device=b.device)
+    row_need = torch.zeros(b.num_rows, device=b.device)
+
+    def note_need(rows: Tensor, worst: Tensor) -> None:     # (Rt,) rows, (Rt,) mm
+        row_need.scatter_reduce_(0, rows, worst.detach(), "amax")
     Xs = skin(b.smooth)                                                       # (R,S,3)
     kp = torch.cat([pos, Xs[:, :5]], 1)                      # joints + tips (R,21,3)
     # -- penetration (rows in buckets of similar length)
@@ -280,6 +288,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             mask, direction = sl.push
             g = torch.where(mask[..., None], direction, g)
             hinge = torch.relu(b.row_margin[sl.rows][:, None] * 1e3 - d * 1e3) * sl.mask
+            note_need(sl.rows, hinge.max(1).values)
             inside = torch.relu(-d * 1e3) * sl.mask
             depth = inside.max(1).values
             depth_sum = depth_sum + _per_seq(inside.sum(1), b.row_seq[sl.rows], S)
@@ -302,6 +311,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             kr = b.row_contact_k[sl.rows].clamp_max(k)
             on = torch.arange(k, device=b.device)[None] < kr[:, None]
             hinge = torch.relu(near - cfg.contact_margin * 1e3) * on
+            note_need(sl.rows, hinge.max(1).values)
             near = near.gather(1, (kr - 1)[:, None])                          # the k-th
             gi = g.gather(1, idx[..., None].expand(-1, -1, 3))
         pi = p.gather(1, idx[..., None].expand(-1, -1, 3))
@@ -330,7 +340,10 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     # -- hand-hand: one hand's vertices against the other's nearest capsules (a surrogate:
     # value and gradient of the capsule distance, w.r.t. the vertex and both end points)
     if len(b.hh):
-        out["hand_hand"] = cfg.w_hand_hand * _hand_hand(b, skin(b.hh), kp, cfg, S)
+        e_hh, worst = _hand_hand(b, skin(b.hh), kp, cfg, S)
+        out["hand_hand"] = cfg.w_hand_hand * e_hh
+        note_need(b.hh.rows, worst)
+        note_need(b.hh.other, worst)
     else:
         out["hand_hand"] = zero
     # -- prior and joint limits
@@ -357,6 +370,8 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     out["depth_sum_mm"] = depth_sum / frames * (1.0 if parity is None else 2.0)
     out["max_contact_gap_mm"] = zero if near is None else zero.scatter_reduce(
         0, b.row_seq[b.contact.rows], torch.relu(near[:, -1]), "amax")
+    if need:
+        out["row_need_mm"] = row_need
     if stats:
         with torch.no_grad():
             gap = zero

@@ -2,7 +2,8 @@
 depend on what else is in the batch (as a generated sample does not).
 
 * :class:`MaskedAdam` — Adam (elementwise, so sequences never interact), with a per-sequence
-  freeze: a sequence stops moving once nothing of it is deeper than ``adam_until``.
+  freeze: a sequence stops moving once nothing of it is deeper than ``adam_until``; and
+  optional per-knot step scales and momentum drops (the caller's step limits).
 * :class:`BatchLBFGS` — L-BFGS with one memory, one step length and one line search per
   sequence, one batch evaluation per step: every sequence either accepts its trial point
   (Armijo sufficient decrease) and takes a new L-BFGS direction, or halves its step.
@@ -35,11 +36,19 @@ class MaskedAdam:
         self.t = None   # per-knot step counts (bias correction), per tensor
 
     @torch.no_grad()
-    def step(self, active: Tensor) -> None:
-        """One step for the sequences ``active`` (S,) bool; gradients in ``p.grad``."""
+    def step(self, active: Tensor, limits: list | None = None) -> None:
+        """One step for the sequences ``active`` (S,) bool; gradients in ``p.grad``;
+        ``limits``: per tensor None or (scale (K,1), drop (K,1) bool): the knots' steps as
+        fractions of ``lr``, and the knots whose momentum is dropped before this step."""
         if self.t is None:
             self.t = [torch.zeros(len(p), device=p.device) for p in self.params]
-        for p, m, v, t, ks in zip(self.params, self.m, self.v, self.t, self.knot_seq):
+        limits = limits or [None] * len(self.params)
+        for p, m, v, t, ks, lim in zip(self.params, self.m, self.v, self.t, self.knot_seq,
+                                       limits):
+            sc = None
+            if lim is not None:
+                sc, drop = lim
+                m.mul_(~drop)
             on = active[ks]
             g = p.grad if p.grad is not None else torch.zeros_like(p)
             w = on.to(p.dtype)[:, None]
@@ -49,7 +58,8 @@ class MaskedAdam:
             tc = t.clamp_min(1)[:, None]
             mh = m / (1 - self.b1 ** tc)
             vh = v / (1 - self.b2 ** tc)
-            p.sub_(w * self.lr * mh / (vh.sqrt() + self.eps))
+            lr = self.lr if sc is None else self.lr * sc
+            p.sub_(w * lr * mh / (vh.sqrt() + self.eps))
 
 
 class BatchLBFGS:

@@ -33,6 +33,17 @@ def test_pushed_into_a_sphere_comes_out_to_its_surface(hand):
     assert d.min(axis=1).max() < 0.003            # and it stays at the surface, not thrown off
 
 
+def test_shallow_in_a_still_sphere_is_not_thrown_off(hand):
+    # 3 mm inside a still sphere (shallower than keep_depth: no contact term holds the hand):
+    # pushed out to the surface, not flung away by Adam's ~lr first steps and momentum
+    seq = make_scene(hand, gap=-0.003, moving=False)
+    d = sphere_distance(refine(seq, hand).sequence, hand)
+    assert d.min() > 0.0
+    assert d.min(axis=1).max() < 0.003
+    flung = sphere_distance(refine(seq, hand, limit_free_steps=False).sequence, hand)
+    assert flung.min(axis=1).min() > 0.01          # what it did before: 1.7 cm off
+
+
 def test_pushed_into_a_held_sphere_comes_out_too(hand):
     # the object moves (held): contact pulls the hand in, penetration pushes it out
     d = sphere_distance(refine(make_scene(hand, gap=-0.008, moving=True), hand).sequence,
