@@ -267,7 +267,8 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     row_need = torch.zeros(b.num_rows, device=b.device)
 
     def note_need(rows: Tensor, worst: Tensor) -> None:     # (Rt,) rows, (Rt,) mm
-        row_need.scatter_reduce_(0, rows, worst.detach(), "amax")
+        if need:
+            row_need.scatter_reduce_(0, rows, worst.detach(), "amax")
     Xs = skin(b.smooth)                                                       # (R,S,3)
     kp = torch.cat([pos, Xs[:, :5]], 1)                      # joints + tips (R,21,3)
     # -- penetration (rows in buckets of similar length)
