@@ -11,7 +11,9 @@ Inputs: the bundled model's raw samples (``Pipeline.from_pretrained('small')``,
 * **Speed**: wall seconds per sequence of :func:`hoflow.refine.refine_sequences`, best of
   ``--repeats`` after a warm-up (the object's SDF lattice cached: its build is timed on its
   own), for one hand, two hands (the right hand mirrored into a left one, x -> -x), and
-  batches of 4 sequences; several optimiser settings. ``--threads`` torch threads.
+  batches of 4 sequences (refined side by side by ``cpu_workers`` threads: the default, the
+  usable cores up to 4, and one); several optimiser settings. ``--threads`` torch threads
+  per worker.
 * **Quality**: :class:`hoflow.metrics.evaluate.SequenceEvaluator` (exact protocol) means of
   IV / ID / CR / Phy over the samples, raw and refined with the default :class:`RefineConfig`,
   SD_rms per prompt (frames [::10]) averaged over prompts; the demo's samples one by one.
@@ -38,6 +40,7 @@ SETTINGS = {   # name -> RefineConfig overrides
     "adam+lbfgs, 40": {"iterations": 40, "lbfgs_steps": 6},
     "adam+lbfgs, 60": {"iterations": 60, "lbfgs_steps": 10},
     "adam, 30": {"optimizer": "adam"},
+    "default, cpu_workers 1 (one sequence at a time)": {"cpu_workers": 1},
     "previous default (lr 0.003, 12 contact vertices, 30)": {
         "lr": 0.003, "lbfgs_steps": 10, "w_penetration": 10.0, "w_hand_hand": 10.0,
         "penetration_margin": 0.0005, "contact_margin": 0.003, "contact_vertices": 12,
@@ -105,7 +108,10 @@ def speed_table(seqs, hands, repeats):
                              (f"2 hands, 160 frames, {two.object.name} gripped from both sides "
                               "(hands interpenetrating)", [two]),
                              ("batch of 4, 1 hand", four)):
-            if name != "default (adam+lbfgs, 30)" and label != "1 hand, 160 frames":
+            if name.startswith("default, cpu_workers"):
+                if label != "batch of 4, 1 hand":   # the batch is what the threads share
+                    continue
+            elif name != "default (adam+lbfgs, 30)" and label != "1 hand, 160 frames":
                 continue
             out, cpu = [], []
 

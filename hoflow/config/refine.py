@@ -134,17 +134,25 @@ class RefineConfig:
     sdf_pitch: float = 0.002          # object SDF lattice spacing (coarsened for big objects)
     sdf_max_points: int = 2_000_000   # lattice points at most
     object_corrections: bool = False  # also correct the object pose on held frames
-    max_batch_frames: int = 4096      # rows (hand x frame) optimised together
+    # rows (hand x frame) optimised together on other devices than a CPU. On a CPU each
+    # sequence is a batch of its own: a 160-frame sequence costs the same there alone or
+    # with others (32 held-out files: 2.593 s/seq one by one, 2.594 in batches of 8), and a
+    # sample's refinement then never depends on which samples were drawn with it
+    max_batch_frames: int = 4096
     # torch threads while refining on a CPU (0: leave torch's setting). Its ops are small:
     # measured on the 2-core machine, 2 threads were no faster than 1 on a quiet machine and
     # 10x slower (6.7 s against 0.66 s) while another process kept the other core busy
     cpu_threads: int = 1
+    # sequences refined side by side (Python threads, one batch each) on a CPU; 0: the cores
+    # this process may use, at most 4. The ops release the GIL, so 2 threads on the 2-core
+    # machine refined 12 held-out files 1.5-1.7x faster, with the same result to the bit
+    cpu_workers: int = 0
 
     def validate(self, source: str = "RefineConfig") -> "RefineConfig":
         """Check ranges; returns ``self`` or raises :class:`InputError` naming the field."""
         check_positive(self, source, ("iterations", "smooth_vertices", "reselect_every",
                                       "final_full_steps", "lbfgs_steps", "cpu_threads",
-                                      "extra_iterations", "keep_contact_vertices",
+                                      "cpu_workers", "extra_iterations", "keep_contact_vertices",
                                       "contact_vertices_max"),
                        minimum=0)
         check_positive(self, source, ("contact_vertices", "max_batch_frames", "sdf_max_points",

@@ -18,7 +18,9 @@ keeps a one-hand 160-frame sequence at ~0.75-1.5 s on one core of the 2-core CPU
 (two VMs of the same name; ``benchmarks/refine.py``). Held-out samples
 (``benchmarks/refine_heldout.py``) take longer: more of the hand is inside the object, and
 about one in five is still deep inside after the first round and gets a second one
-(:func:`~hoflow.refine.core.refine_sequences`).
+(:func:`~hoflow.refine.core.refine_sequences`). On a CPU each sequence is refined on its own
+(the result never depends on the others) and ``RefineConfig.cpu_workers`` threads (default:
+the usable cores, at most 4) refine several side by side.
 
 * :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
 * :mod:`.batch`  — rows, pairs and held frames of one batch

@@ -3,8 +3,11 @@ the object lattices, and the refined sequences written back."""
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -26,6 +29,7 @@ _LATTICES: "OrderedDict[tuple, Lattice]" = OrderedDict()
 _LATTICE_CACHE = 8
 _RIGS: dict[tuple, HandRig] = {}
 FREE_STEP_FLOOR = 0.1   # a free knot's Adam step is at least this fraction of lr
+MAX_AUTO_WORKERS = 4    # cpu_workers = 0: at most this many threads (more meet the GIL)
 
 
 @dataclass
@@ -41,7 +45,9 @@ class RefineResult:
     'max_penetration_mm' (deepest watched hand vertex), 'depth_sum_mm' (watched vertices'
     depths summed per frame), 'contact_gap_mm' / 'max_contact_gap_mm'
     (mean / largest over held hand-frames of the k-th smallest region distance));
-    ``seconds``: this sequence's share of its batch's wall time (lattice build included);
+    ``seconds``: this sequence's share of its batch's wall time (lattice build excluded;
+    with several ``cpu_workers`` batches overlap, and their seconds add up to more than the
+    call's);
     ``iterations``: energy evaluations with a gradient spent on it (its batch's first round,
     plus the second round's when it had one, ``summary['second_round']``).
     """
@@ -103,7 +109,9 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     jitter of the correction and drift from the generated pose (:mod:`hoflow.refine`).
     Sequences still deep inside the object after ``cfg.iterations`` (their watched vertices'
     depths summed per frame above ``cfg.extra_depth_sum``) get ``cfg.extra_iterations`` more,
-    as a batch of their own (:func:`_second_round`).
+    as a batch of their own (:func:`_second_round`). On a CPU every sequence is a batch of its
+    own (the result does not depend on the other sequences) and ``cfg.cpu_workers`` threads
+    refine batches side by side (the result does not depend on their number either).
 
     Args:
         seqs: sequences (any number of frames, one or two hands).
@@ -120,7 +128,46 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     _check(seqs, hands)
     device = torch.device(device)
     results: list[RefineResult | None] = [None] * len(seqs)
-    # batches: same hand models (one skinning kind), at most max_batch_frames rows
+    batches = _batches(seqs, hands, cfg, device)
+    total = len(batches) * cfg.iterations
+    workers = _workers(cfg, device, len(batches))
+    # what the batches share is made here, once (the module's caches take no lock)
+    lattices = [object_lattice(s.object, cfg) for s in seqs]
+    rigs = {side: _rig(hands[side], cfg, device) for side in {x for s in seqs for x in s.hands}}
+    lock, done = threading.Lock(), [0] * len(batches)
+
+    def run(bi: int) -> None:
+        def tick(k):
+            if progress is not None:
+                with lock:
+                    done[bi] = k
+                    progress(sum(done), total)
+        idx = batches[bi]
+        for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], [lattices[i] for i in idx],
+                                           rigs, hands, cfg, device, generator_seed, tick)):
+            results[i] = r
+    threads = torch.get_num_threads()
+    if device.type == "cpu" and cfg.cpu_threads:
+        torch.set_num_threads(cfg.cpu_threads)
+    try:
+        if workers > 1:     # the largest batches first: the last to finish is a small one
+            size = [sum(seqs[i].num_frames * len(seqs[i].hands) for i in idx) for idx in batches]
+            order = sorted(range(len(batches)), key=lambda bi: -size[bi])
+            with ThreadPoolExecutor(workers, thread_name_prefix="hoflow-refine") as pool:
+                list(pool.map(run, order))
+        else:
+            for bi in range(len(batches)):
+                run(bi)
+    finally:
+        torch.set_num_threads(threads)
+    return results  # type: ignore[return-value]
+
+
+def _batches(seqs, hands, cfg: RefineConfig, device) -> list[list[int]]:
+    """Sequence indices per batch: on a CPU one sequence each; elsewhere the sequences of
+    the same hand models (one skinning kind) packed up to ``max_batch_frames`` rows."""
+    if device.type == "cpu":
+        return [[i] for i in range(len(seqs))]
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(seqs):
         key = tuple(sorted((side, id(hands[side])) for side in s.hands))
@@ -136,35 +183,33 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
             cur.append(i)
             rows += n
         batches.append(cur)
-    total = len(batches) * cfg.iterations
-    threads = torch.get_num_threads()
-    if device.type == "cpu" and cfg.cpu_threads:
-        torch.set_num_threads(cfg.cpu_threads)
-    try:
-        for bi, idx in enumerate(batches):
-            def tick(k, bi=bi):
-                if progress is not None:
-                    progress(bi * cfg.iterations + k, total)
-            for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], hands, cfg, device,
-                                               generator_seed, tick)):
-                results[i] = r
-    finally:
-        torch.set_num_threads(threads)
-    return results  # type: ignore[return-value]
+    return batches
 
 
-def _refine_batch(seqs, hands, cfg: RefineConfig, device, seed, tick) -> list[RefineResult]:
+def _workers(cfg: RefineConfig, device, num_batches: int) -> int:
+    """Batches refined side by side: ``cpu_workers`` (0: the usable cores, at most
+    :data:`MAX_AUTO_WORKERS`) on a CPU, never more than the batches; 1 elsewhere."""
+    if device.type != "cpu" or num_batches < 2:
+        return 1
+    w = cfg.cpu_workers
+    if not w:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+        w = min(cores or os.cpu_count() or 1, MAX_AUTO_WORKERS)
+    return max(1, min(w, num_batches))
+
+
+def _refine_batch(seqs, seq_lattices, all_rigs, hands, cfg: RefineConfig, device, seed, tick
+                  ) -> list[RefineResult]:
     t0 = time.perf_counter()
     lattices, object_ids, keys = [], [], {}
-    for s in seqs:
-        lat = object_lattice(s.object, cfg)
+    for lat in seq_lattices:
         if id(lat) not in keys:
             keys[id(lat)] = len(lattices)
             lattices.append(lat)
         object_ids.append(keys[id(lat)])
     bank = SDFBank(lattices, device=device)
     sides = {side for s in seqs for side in s.hands}
-    rigs = {side: _rig(hands[side], cfg, device) for side in sides}
+    rigs = {side: all_rigs[side] for side in sides}
     if len({r.kind for r in rigs.values()}) > 1 or len({r.num_vertices for r in rigs.values()}) > 1:
         raise InputError("refine_sequences", "hands", "hand models of one kind per sequence "
                          "(both built-in or both MANO)", got=sorted(

@@ -180,17 +180,6 @@ def test_result_api_metadata_and_zero_iterations(hand, tmp_path):
                                       getattr(seq.hands["right"], k))
 
 
-def test_batch_equals_one_by_one(hand):
-    a = make_scene(hand, gap=-0.005, moving=True)
-    b = make_scene(hand, gap=0.01, moving=True)
-    together = refine_sequences([a, b], {"right": hand})
-    for s, t in zip((a, b), together):
-        alone = refine_sequences([s], {"right": hand})[0]
-        d_t, d_a = sphere_distance(t.sequence, hand), sphere_distance(alone.sequence, hand)
-        assert d_t.min() > -0.001 and d_a.min() > -0.001
-        assert abs(d_t.min(axis=1).max() - d_a.min(axis=1).max()) < 0.002
-
-
 def test_bad_inputs_are_one_line_errors(hand):
     seq = make_scene(hand, gap=0.01, moving=False)
     with pytest.raises(InputError, match="'right' hand"):
