@@ -25,6 +25,7 @@ the usable cores, at most 4) refine several side by side.
 * :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
 * :mod:`.batch`  — rows, pairs and held frames of one batch
 * :mod:`.energy` — the terms
+* :mod:`.select`, :mod:`.handhand` — which vertices each term watches
 * :mod:`.rig`    — kinematic chain and per-pair skinning (exact DQS for the built-in hand)
 * :mod:`.sdf`    — object SDF lattices (the metrics' robust path) and the trilinear lookup
 """

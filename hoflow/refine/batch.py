@@ -12,7 +12,7 @@ Then the **pairs** (row, vertex) each term looks at, chosen at the generated pos
 * smoothness: the rig's ``smooth_ids`` vertices of every row (with the 16 joints);
 * hand-hand (two hands): vertices of one hand within 6 mm of the other's capsules, at the
   start and at every re-selection (with each vertex's 2 nearest capsules): hands pushed out
-  of the object may meet.
+  of the object may meet (:mod:`hoflow.refine.handhand`).
 
 Held frames: the object's surface points (64 of ``object.points``) move at a speed (mean
 displacement between frames x fps, averaged over 5 frames) above ``moving_speed``; held =
@@ -27,17 +27,16 @@ import torch
 from torch import Tensor
 
 from hoflow.config.refine import RefineConfig
-from hoflow.refine.rig import (CAPSULE_SEGMENTS, HandRig, forward_kinematics, joint_params,
-                               outer_weights, segment_distance, skin_slots, unpose_lbs)
+from hoflow.refine.handhand import HAND_HAND_BAND, HAND_HAND_CAPSULES, hand_hand_slots
+from hoflow.refine.rig import (HandRig, forward_kinematics, joint_params, outer_weights,
+                               skin_slots, unpose_lbs)
 from hoflow.refine.select import _sdf as sdf_of_slots
-from hoflow.refine.select import Slots, make_slots, sample_bounds, segment_samples, select
+from hoflow.refine.select import Slots, make_slots, select
 from hoflow.refine.sdf import SDFBank
 from hoflow.rotations import axis_angle_to_matrix
 
 __all__ = ["Batch", "held_frames", "knots", "HAND_HAND_BAND", "HAND_HAND_CAPSULES"]
 
-HAND_HAND_BAND = 0.006   # m: vertices this close to the other hand's capsules are watched
-HAND_HAND_CAPSULES = 2   # the other hand's capsules each watched vertex is tested against
 _SPEED_WINDOW = 5        # frames averaged in the object speed
 
 
@@ -255,7 +254,7 @@ class Batch:
                 d0 = torch.where(self.contact.mask > 0, d0, torch.inf)
         self.row_contact_k = self._contact_counts(self.contact, d0)
         self.keep = self._kept_contact(self.contact, d0)
-        self.hh = self._hand_hand(params0, kp)
+        self.hh = hand_hand_slots(self, params0, kp)
         self._reference(params0, R_w, pos)
 
     def _contact_counts(self, contact: Slots, d: Tensor | None) -> Tensor:
@@ -310,70 +309,5 @@ class Batch:
             kp = self.keypoints(params, pos)
             self.pen, self.contact, _ = select(self, params, kp, oR, ot)
             if len(self.tracks) > len(self.seqs):   # two hands somewhere: they may have met
-                self.hh = self._hand_hand(params, kp)
+                self.hh = hand_hand_slots(self, params, kp)
             self._reference(params, R_w, pos)
-
-    def _hand_hand(self, params: Tensor, kp: Tensor) -> Slots:
-        """Vertices of each hand within :data:`HAND_HAND_BAND` of the other hand's capsules
-        at the current pose (rows where the two hands' capsules come that close; only the
-        vertices that :func:`~hoflow.refine.select.sample_bounds` cannot rule out are
-        skinned: about half the time of skinning every vertex of those rows on two hands
-        gripping a bowl, the same pairs but for a few at the band's edge)."""
-        dev = self.device
-        z = torch.zeros(0, dtype=torch.long, device=dev)
-        other = {t: u for t, (i, s) in enumerate(self.tracks)
-                 for u, (j, s2) in enumerate(self.tracks) if i == j and s != s2}
-        partner = torch.full((self.num_rows,), -1, dtype=torch.long, device=dev)
-        seg = torch.as_tensor(CAPSULE_SEGMENTS, device=dev)
-        rows_b, verts_b = [], []
-        with torch.no_grad():
-            for t_id, u_id in other.items():
-                rb = torch.nonzero(self.row_track == t_id).flatten()
-                ra = torch.nonzero(self.row_track == u_id).flatten()   # same frames, in order
-                partner[rb] = ra
-                rig_a, rig_b = self.rigs[self.tracks[u_id][1]], self.rigs[self.tracks[t_id][1]]
-                a0, a1 = kp[ra][:, seg[:, 0]], kp[ra][:, seg[:, 1]]                # (T,C,3)
-                # capsules of B against segments of A (sampled): rows where they come close
-                mid = 0.5 * (kp[rb][:, seg[:, 0]] + kp[rb][:, seg[:, 1]])          # (T,C,3)
-                gap = segment_distance(mid[:, :, None], a0[:, None], a1[:, None])  # (T,C,C)
-                reach = (rig_b.capsule_outer + 0.5 * (kp[rb][:, seg[:, 0]] - kp[rb][:, seg[:, 1]]
-                                                      ).norm(dim=-1))              # (T,C)
-                close = (gap - reach[..., None] - rig_a.capsule_radius).amin((1, 2)) < \
-                    HAND_HAND_BAND
-                idx = torch.nonzero(close).flatten()
-                if not len(idx):
-                    continue
-                # culled as the object's candidates (select.vertex_bounds): the distance to
-                # A's capsules at samples along B's bones bounds it at every vertex of B
-                pts, half = segment_samples(kp[rb[idx]])                           # (n,C,F,3)
-                n = len(idx)
-                ds = segment_distance(pts.reshape(n, -1, 1, 3), a0[idx][:, None],
-                                      a1[idx][:, None]) - rig_a.capsule_radius      # (n,CF,C)
-                lb = sample_bounds(ds.min(-1).values, half, rig_b.vertex_segment,
-                                   rig_b.vertex_fraction, rig_b.vertex_radius)    # (n,V)
-                line, v = torch.nonzero(lb < HAND_HAND_BAND, as_tuple=True)
-                for sl in make_slots(rb[idx][line], v, buckets=2):
-                    if not len(sl):
-                        continue
-                    self.fill(sl)
-                    x = skin_slots(self.kind, params, sl.rows, sl.weights, sl.base)
-                    pa = partner[sl.rows]
-                    d = segment_distance(x[:, :, None], kp[pa][:, None, seg[:, 0]],
-                                         kp[pa][:, None, seg[:, 1]])
-                    d = (d - rig_a.capsule_radius).min(-1).values                 # (Rt,N)
-                    r, c = torch.nonzero((d < HAND_HAND_BAND) & (sl.mask > 0), as_tuple=True)
-                    rows_b.append(sl.rows[r])
-                    verts_b.append(sl.verts[r, c])
-        out = make_slots(torch.cat(rows_b) if rows_b else z,
-                         torch.cat(verts_b) if verts_b else z)[0]
-        out = self.fill(out)
-        out.other = partner[out.rows]
-        # each watched vertex's nearest capsules of the other hand (at the start)
-        if len(out):
-            ra = out.other
-            x = skin_slots(self.kind, params, out.rows, out.weights, out.base)
-            a0, a1 = kp[ra][:, seg[:, 0]], kp[ra][:, seg[:, 1]]
-            d = segment_distance(x[:, :, None], a0[:, None], a1[:, None])          # (Rh,N,C)
-            out.bone = (d.topk(min(HAND_HAND_CAPSULES, d.shape[-1]), dim=-1,
-                               largest=False).indices,)
-        return out
