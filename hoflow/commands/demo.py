@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
                                         mano_dir=args.mano_dir)
     done = write_outputs(pipe, [(args.text.strip(), obj)], args.out, names=names,
                          **output_options(args))
-    refined = (f", refinement {sum(done.refine_seconds) / max(1, done.sequences):.2f} s"
+    refined = (f", refinement {done.refine_wall_seconds / max(1, done.sequences):.2f} s"
                if done.refined else "; raw output, not refined")
     print(f"demo: {done.sequences} sample(s) of '{args.text}' in "
           f"{time.perf_counter() - t0:.1f} s (per sequence: sampling "

@@ -215,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
                                         mano_dir=args.mano_dir)
     done = write_outputs(pipe, requests, args.out, names=stems, **output_options(args))
     n = done.sequences
-    refined = (f", refined in {sum(done.refine_seconds):.2f} s" if done.refined
+    refined = (f", refined in {done.refine_wall_seconds:.2f} s" if done.refined
                else " (raw, not refined)")
     print(f"generated {n} sequence(s) in {done.generation_seconds:.2f} s "
           f"({done.seconds_per_sequence:.2f} s each){refined}; "

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps({"sequences": done.sequences,
                       "seconds_per_sequence": done.seconds_per_sequence,
                       "refined": done.refined,
-                      "refine_seconds": sum(done.refine_seconds or [])}))
+                      "refine_seconds": done.refine_wall_seconds}))
     print(f"wrote {done.sequences} motion files to {args.out}; "
           f"run `hoflow evaluate {args.out}` for the full metric table")
     return 0

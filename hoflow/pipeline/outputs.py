@@ -17,7 +17,7 @@ written files' metrics and, beside them, the raw output's) and the viewer page (
 ``metrics.json``::
 
     {"files": [...], "generation_seconds": s, "sequences": n, "seconds_per_sequence": s,
-     "refined": true, "refine": {settings} | null, "refine_seconds": s,
+     "refined": true, "refine": {settings} | null, "refine_seconds": s,   # wall, all files
      "refine_seconds_per_sequence": s,
      "metrics": [{"file": "x_0.npz", "CR": .., "ID": .., "IV": .., "Phy": ..,   # the file
                   "IV_method": .., "approximate": .., "mesh_repairs": [..],
@@ -61,7 +61,10 @@ class GenerationRun:
     ``files``: the motion files, request by request, sample by sample; ``generation_seconds``:
     wall time of the sampling (model forward passes and decoding, not the refinement nor the
     writing); ``refine``: the refinement settings (a dict), None when it was off;
-    ``refine_seconds``: one wall time per file (s; empty when off); ``metrics``: one row per
+    ``refine_seconds``: one wall time per file (s: its share of its refinement batch's;
+    empty when off; on a CPU batches run side by side, so they add up to more than the
+    refinement's); ``refine_wall_seconds``: wall time of the whole refinement (the objects'
+    SDF lattices included; 0 when off); ``metrics``: one row per
     file (``CR``, ``ID`` in cm, ``IV`` in cm^3, ``Phy``, or an ``error``; refined: the raw
     output's under ``raw``), None when metrics were off; ``viewer``: the page, None when it was
     off."""
@@ -72,6 +75,7 @@ class GenerationRun:
     viewer: Path | None = None
     refine: dict | None = None
     refine_seconds: list[float] | None = None
+    refine_wall_seconds: float = 0.0
 
     @property
     def sequences(self) -> int:
@@ -96,12 +100,12 @@ class GenerationRun:
     def summary(self) -> dict:
         """The JSON-able summary ``metrics.json`` holds (files, timing, refinement, metric
         rows; layout in the module docstring)."""
-        rs = self.refine_seconds or []
+        wall = float(self.refine_wall_seconds)
         out = {"files": [str(f) for f in self.files],
                "generation_seconds": self.generation_seconds, "sequences": self.sequences,
                "seconds_per_sequence": self.seconds_per_sequence, "refined": self.refined,
-               "refine": self.refine, "refine_seconds": float(sum(rs)),
-               "refine_seconds_per_sequence": float(sum(rs)) / max(1, len(rs))}
+               "refine": self.refine, "refine_seconds": wall,
+               "refine_seconds_per_sequence": wall / max(1, len(self.refine_seconds or []))}
         if self.metrics is not None:
             out["metrics"] = self.metrics
         return out
@@ -215,9 +219,11 @@ def write_outputs(pipe, requests: Seq[tuple[str, object]], out: str | Path, *,
         seqs = raw
         if rcfg is not None:
             with stage("refining"):
+                t1 = time.perf_counter()
                 res = _bar(lambda tick: pipe.refine([s for row in raw for s in row], rcfg,
                                                     seed=seed, progress=tick),
                            "refine", progress)
+                run.refine_wall_seconds = time.perf_counter() - t1
             it = iter(res)
             seqs = [[next(it).sequence for _ in row] for row in raw]
             run.refine = _settings(rcfg)

@@ -70,8 +70,10 @@ def test_generate_refines_by_default(fake, transl_metrics, box, tmp_path, capsys
                                    atol=1e-7)
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["refined"] is True and summary["refine"] == RefineConfig().to_dict()
-    assert summary["refine_seconds"] == pytest.approx(0.02)
-    assert summary["refine_seconds_per_sequence"] == pytest.approx(0.01)
+    # the refinement's wall time (not the files' own times added up: they may overlap)
+    assert FakePipe.REFINE_WALL <= summary["refine_seconds"] < FakePipe.REFINE_WALL + 1.0
+    assert summary["refine_seconds_per_sequence"] == pytest.approx(
+        summary["refine_seconds"] / 2)
     row = summary["metrics"][0]
     # the refined file's metrics, and the raw output's beside them (1 mm = 1 unit apart)
     raw_x = 1000.0 * float(raw.hands["right"].transl[:, 0].mean())
