@@ -22,7 +22,8 @@ about one in five is still deep inside after the first round and gets a second o
 (the result never depends on the others) and ``RefineConfig.cpu_workers`` threads (default:
 the usable cores, at most 4) refine several side by side.
 
-* :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop, batching
+* :mod:`.core`   — :func:`refine_sequences`, :class:`RefineResult`, the loop
+* :mod:`.schedule` — which sequences share a batch, how many threads refine side by side
 * :mod:`.batch`  — rows, pairs and held frames of one batch
 * :mod:`.energy` — the terms
 * :mod:`.select`, :mod:`.handhand` — which vertices each term watches

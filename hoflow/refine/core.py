@@ -3,7 +3,6 @@ the object lattices, and the refined sequences written back."""
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections import OrderedDict
@@ -21,6 +20,7 @@ from hoflow.refine.batch import Batch
 from hoflow.refine.energy import ORIENT_SCALE, POSE_SCALE, Variables, evaluate, reselect
 from hoflow.refine.optim import BatchLBFGS, MaskedAdam, run_lbfgs
 from hoflow.refine.rig import HandRig
+from hoflow.refine.schedule import plan_batches, plan_workers
 from hoflow.refine.sdf import Lattice, SDFBank, build_lattice, mesh_key
 
 __all__ = ["RefineResult", "refine_sequences", "object_lattice"]
@@ -29,7 +29,6 @@ _LATTICES: "OrderedDict[tuple, Lattice]" = OrderedDict()
 _LATTICE_CACHE = 8
 _RIGS: dict[tuple, HandRig] = {}
 FREE_STEP_FLOOR = 0.1   # a free knot's Adam step is at least this fraction of lr
-MAX_AUTO_WORKERS = 4    # cpu_workers = 0: at most this many threads (more meet the GIL)
 
 
 @dataclass
@@ -128,11 +127,13 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     _check(seqs, hands)
     device = torch.device(device)
     results: list[RefineResult | None] = [None] * len(seqs)
-    batches = _batches(seqs, hands, cfg, device)
+    batches = plan_batches(seqs, hands, cfg, device)
     total = len(batches) * cfg.iterations
-    workers = _workers(cfg, device, len(batches))
-    # what the batches share is made here, once (the module's caches take no lock)
+    workers = plan_workers(cfg, device, len(batches))
+    # what the batches share is made here, once (the module's caches take no lock): the
+    # lattices, each one's lookup tables (a batch of one mesh uses them as they are), rigs
     lattices = [object_lattice(s.object, cfg) for s in seqs]
+    banks = {id(lat): SDFBank([lat], device=device) for lat in lattices}
     rigs = {side: _rig(hands[side], cfg, device) for side in {x for s in seqs for x in s.hands}}
     lock, done = threading.Lock(), [0] * len(batches)
 
@@ -144,17 +145,16 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
                     progress(sum(done), total)
         idx = batches[bi]
         for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], [lattices[i] for i in idx],
-                                           rigs, hands, cfg, device, generator_seed, tick)):
+                                           banks, rigs, hands, cfg, device, generator_seed,
+                                           tick)):
             results[i] = r
     threads = torch.get_num_threads()
     if device.type == "cpu" and cfg.cpu_threads:
         torch.set_num_threads(cfg.cpu_threads)
     try:
-        if workers > 1:     # the largest batches first: the last to finish is a small one
-            size = [sum(seqs[i].num_frames * len(seqs[i].hands) for i in idx) for idx in batches]
-            order = sorted(range(len(batches)), key=lambda bi: -size[bi])
+        if workers > 1:
             with ThreadPoolExecutor(workers, thread_name_prefix="hoflow-refine") as pool:
-                list(pool.map(run, order))
+                list(pool.map(run, range(len(batches))))
         else:
             for bi in range(len(batches)):
                 run(bi)
@@ -163,43 +163,8 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     return results  # type: ignore[return-value]
 
 
-def _batches(seqs, hands, cfg: RefineConfig, device) -> list[list[int]]:
-    """Sequence indices per batch: on a CPU one sequence each; elsewhere the sequences of
-    the same hand models (one skinning kind) packed up to ``max_batch_frames`` rows."""
-    if device.type == "cpu":
-        return [[i] for i in range(len(seqs))]
-    groups: dict[tuple, list[int]] = {}
-    for i, s in enumerate(seqs):
-        key = tuple(sorted((side, id(hands[side])) for side in s.hands))
-        groups.setdefault(key, []).append(i)
-    batches = []
-    for idx in groups.values():
-        cur, rows = [], 0
-        for i in idx:
-            n = seqs[i].num_frames * len(seqs[i].hands)
-            if cur and rows + n > cfg.max_batch_frames:
-                batches.append(cur)
-                cur, rows = [], 0
-            cur.append(i)
-            rows += n
-        batches.append(cur)
-    return batches
-
-
-def _workers(cfg: RefineConfig, device, num_batches: int) -> int:
-    """Batches refined side by side: ``cpu_workers`` (0: the usable cores, at most
-    :data:`MAX_AUTO_WORKERS`) on a CPU, never more than the batches; 1 elsewhere."""
-    if device.type != "cpu" or num_batches < 2:
-        return 1
-    w = cfg.cpu_workers
-    if not w:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-        w = min(cores or os.cpu_count() or 1, MAX_AUTO_WORKERS)
-    return max(1, min(w, num_batches))
-
-
-def _refine_batch(seqs, seq_lattices, all_rigs, hands, cfg: RefineConfig, device, seed, tick
-                  ) -> list[RefineResult]:
+def _refine_batch(seqs, seq_lattices, banks, all_rigs, hands, cfg: RefineConfig, device, seed,
+                  tick) -> list[RefineResult]:
     t0 = time.perf_counter()
     lattices, object_ids, keys = [], [], {}
     for lat in seq_lattices:
@@ -207,7 +172,7 @@ def _refine_batch(seqs, seq_lattices, all_rigs, hands, cfg: RefineConfig, device
             keys[id(lat)] = len(lattices)
             lattices.append(lat)
         object_ids.append(keys[id(lat)])
-    bank = SDFBank(lattices, device=device)
+    bank = banks[id(lattices[0])] if len(lattices) == 1 else SDFBank(lattices, device=device)
     sides = {side for s in seqs for side in s.hands}
     rigs = {side: all_rigs[side] for side in sides}
     if len({r.kind for r in rigs.values()}) > 1 or len({r.num_vertices for r in rigs.values()}) > 1:

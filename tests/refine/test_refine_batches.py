@@ -13,7 +13,7 @@ from _refine_scenes import make_scene, sphere_distance
 
 from hoflow.config import RefineConfig
 from hoflow.refine import refine_sequences
-from hoflow.refine.core import MAX_AUTO_WORKERS, _batches, _workers
+from hoflow.refine.schedule import MAX_AUTO_WORKERS, plan_batches, plan_workers
 
 FIELDS = ("global_orient", "hand_pose", "transl")
 
@@ -62,12 +62,12 @@ def test_how_the_work_is_split(hand):
     seqs = _scenes(hand)
     cfg = RefineConfig()
     hands = {"right": hand}
-    assert _batches(seqs, hands, cfg, torch.device("cpu")) == [[0], [1], [2]]
+    assert plan_batches(seqs, hands, cfg, torch.device("cpu")) == [[0], [1], [2]]
     # elsewhere: packed up to max_batch_frames rows (8 frames x 1 hand each)
-    assert _batches(seqs, hands, cfg, torch.device("meta")) == [[0, 1, 2]]
-    assert _batches(seqs, hands, RefineConfig(max_batch_frames=16),
+    assert plan_batches(seqs, hands, cfg, torch.device("meta")) == [[0, 1, 2]]
+    assert plan_batches(seqs, hands, RefineConfig(max_batch_frames=16),
                     torch.device("meta")) == [[0, 1], [2]]
-    assert _workers(RefineConfig(cpu_workers=3), torch.device("cpu"), 2) == 2
-    assert _workers(RefineConfig(cpu_workers=3), torch.device("cpu"), 5) == 3
-    assert 1 <= _workers(cfg, torch.device("cpu"), 100) <= MAX_AUTO_WORKERS
-    assert _workers(RefineConfig(cpu_workers=3), torch.device("meta"), 5) == 1
+    assert plan_workers(RefineConfig(cpu_workers=3), torch.device("cpu"), 2) == 2
+    assert plan_workers(RefineConfig(cpu_workers=3), torch.device("cpu"), 5) == 3
+    assert 1 <= plan_workers(cfg, torch.device("cpu"), 100) <= MAX_AUTO_WORKERS
+    assert plan_workers(RefineConfig(cpu_workers=3), torch.device("meta"), 5) == 1
