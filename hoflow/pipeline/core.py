@@ -243,7 +243,8 @@ class Pipeline:
     def refine(self, seqs: list[Sequence], refine=True, seed: int | None = 0,
                progress=None) -> list:
         """Refine decoded sequences (:func:`hoflow.refine.refine_sequences`, batched over
-        frames and samples on the pipeline's device) -> one
+        frames, and over samples on a GPU; on a CPU each sample on its own, ``cpu_workers``
+        side by side) -> one
         :class:`~hoflow.refine.RefineResult` per sequence (``.sequence``: the refined copy,
         its ``metadata["refine"]`` the settings and energy summary; ``.energies_before`` /
         ``.energies_after``; ``.seconds``). ``refine``: True | RefineConfig | dict (as in

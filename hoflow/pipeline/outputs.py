@@ -9,8 +9,9 @@ Order of work (``hoflow generate``, ``demo`` and ``sample`` all go through
 :func:`write_outputs`): prepare every mesh and plan every output path first (nothing is written,
 and the folder not created, unless every output can be), load the hand models (a broken MANO
 file fails before sampling), sample all requests in one batched
-:meth:`~hoflow.pipeline.Pipeline.generate_many` (raw), refine them all in one batched
-:meth:`~hoflow.pipeline.Pipeline.refine` (on by default; ``refine=False`` keeps the raw output),
+:meth:`~hoflow.pipeline.Pipeline.generate_many` (raw), refine them all in one
+:meth:`~hoflow.pipeline.Pipeline.refine` call (on by default; on a CPU each sample on its own,
+several side by side; ``refine=False`` keeps the raw output),
 write the motion files (the refined ones), then the per-file metrics (``metrics.json``: the
 written files' metrics and, beside them, the raw output's) and the viewer page (``index.html``).
 
