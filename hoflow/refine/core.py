@@ -131,9 +131,10 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     total = len(batches) * cfg.iterations
     workers = plan_workers(cfg, device, len(batches))
     # what the batches share is made here, once (the module's caches take no lock): the
-    # lattices, each one's lookup tables (a batch of one mesh uses them as they are), rigs
+    # lattices, the lookup tables of each batch's meshes (one per set of meshes), the rigs
     lattices = [object_lattice(s.object, cfg) for s in seqs]
-    banks = {id(lat): SDFBank([lat], device=device) for lat in lattices}
+    banks: dict[tuple, SDFBank] = {}
+    plans = [_bank_for([lattices[i] for i in idx], banks, device) for idx in batches]
     rigs = {side: _rig(hands[side], cfg, device) for side in {x for s in seqs for x in s.hands}}
     lock, done = threading.Lock(), [0] * len(batches)
 
@@ -144,9 +145,8 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
                     done[bi] = k
                     progress(sum(done), total)
         idx = batches[bi]
-        for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], [lattices[i] for i in idx],
-                                           banks, rigs, hands, cfg, device, generator_seed,
-                                           tick)):
+        for i, r in zip(idx, _refine_batch([seqs[i] for i in idx], *plans[bi], rigs, hands,
+                                           cfg, device, generator_seed, tick)):
             results[i] = r
     threads = torch.get_num_threads()
     if device.type == "cpu" and cfg.cpu_threads:
@@ -163,16 +163,19 @@ def refine_sequences(seqs: list[Sequence], hands: dict, cfg: RefineConfig = Refi
     return results  # type: ignore[return-value]
 
 
-def _refine_batch(seqs, seq_lattices, banks, all_rigs, hands, cfg: RefineConfig, device, seed,
-                  tick) -> list[RefineResult]:
+def _bank_for(seq_lattices: list, banks: dict, device) -> tuple[SDFBank, list[int]]:
+    """The SDFBank of a batch's distinct lattices (shared with every batch of the same
+    meshes, through ``banks``) and each sequence's object id in it."""
+    distinct = list({id(lat): lat for lat in seq_lattices}.values())
+    key = tuple(id(lat) for lat in distinct)
+    if key not in banks:
+        banks[key] = SDFBank(distinct, device=device)
+    return banks[key], [key.index(id(lat)) for lat in seq_lattices]
+
+
+def _refine_batch(seqs, bank: SDFBank, object_ids: list[int], all_rigs, hands,
+                  cfg: RefineConfig, device, seed, tick) -> list[RefineResult]:
     t0 = time.perf_counter()
-    lattices, object_ids, keys = [], [], {}
-    for lat in seq_lattices:
-        if id(lat) not in keys:
-            keys[id(lat)] = len(lattices)
-            lattices.append(lat)
-        object_ids.append(keys[id(lat)])
-    bank = banks[id(lattices[0])] if len(lattices) == 1 else SDFBank(lattices, device=device)
     sides = {side for s in seqs for side in s.hands}
     rigs = {side: all_rigs[side] for side in sides}
     if len({r.kind for r in rigs.values()}) > 1 or len({r.num_vertices for r in rigs.values()}) > 1:
