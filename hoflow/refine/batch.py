@@ -186,19 +186,32 @@ class Batch:
         world-from-object poses (default: the generated ones)."""
         R = self.obj_R0 if R is None else R
         t = self.obj_t0 if t is None else t
+        R, t = R.index_select(0, frames), t.index_select(0, frames)
         if points.dim() == 3:
-            return torch.bmm(points - t[frames][:, None], R[frames])
-        return ((points - t[frames])[:, None] @ R[frames])[:, 0]
+            return torch.bmm(points - t[:, None], R)
+        return ((points - t)[:, None] @ R)[:, 0]
+
+    def to_object_cm(self, points: Tensor, frames: Tensor, R: Tensor | None = None,
+                     t: Tensor | None = None) -> Tensor:
+        """:meth:`to_object` of slot lines (Rt,N,3), component-major: (3, Rt*N), the layout
+        of :meth:`SDFBank.value_grad_cm` (one batched matmul writes it row by row)."""
+        R = self.obj_R0 if R is None else R
+        t = self.obj_t0 if t is None else t
+        R, t = R.index_select(0, frames), t.index_select(0, frames)
+        p = torch.bmm(R.transpose(1, 2), (points - t[:, None]).transpose(1, 2))
+        return p.transpose(0, 1).reshape(3, -1)                                  # (3,Rt*N)
 
     # ------------------------------------------------------------------ vertices watched
     def fill(self, sl: Slots) -> Slots:
         """Attach skinning weights and bases (and start positions for 'lbs') to slots."""
-        tr = self.row_track[sl.rows][:, None]
-        sl.weights = self.all_weights[tr, sl.verts]
+        V = self.num_vertices     # flat index_select: ~4x faster than x[rows, verts] here
+        tv = (self.row_track.index_select(0, sl.rows)[:, None] * V + sl.verts).reshape(-1)
+        sl.weights = self.all_weights.view(-1, 16).index_select(0, tv).view(*sl.verts.shape, 16)
+        rv = (sl.rows[:, None] * V + sl.verts).reshape(-1)
         if self.kind == "dqs":
-            sl.base = self.base_v[sl.rows[:, None], sl.verts]
+            sl.base = self.base_v.reshape(-1, 3).index_select(0, rv).view(*sl.verts.shape, 3)
         else:
-            sl.v0 = self.v0[sl.rows[:, None], sl.verts]
+            sl.v0 = self.v0.reshape(-1, 3).index_select(0, rv).view(*sl.verts.shape, 3)
             sl.base = unpose_lbs(self._params0, sl.rows, sl.weights, sl.v0)
         return sl
 

@@ -81,7 +81,8 @@ class Variables:
     @staticmethod
     def _at(values: Tensor, knots: tuple[Tensor, Tensor, Tensor]) -> Tensor:
         left, right, a = knots
-        return values[left] * (1 - a)[:, None] + values[right] * a[:, None]
+        return (values.index_select(0, left) * (1 - a)[:, None]
+                + values.index_select(0, right) * a[:, None])
 
     def rows(self, b: Batch) -> tuple[Tensor, Tensor, Tensor]:
         """Per-row corrections (R,3), (R,45), (R,3) in parameter units."""
@@ -120,10 +121,13 @@ def _per_seq(values: Tensor, seq: Tensor, n: int) -> Tensor:
 
 def _distances(b: Batch, sl, p: Tensor) -> tuple[Tensor, Tensor]:
     """Signed distances (Rt,N) metres and their gradient (Rt,N,3) (constants) of
-    object-frame slot positions ``p`` (Rt,N,3)."""
-    obj = b.frame_obj[b.row_objframe[sl.rows]][:, None].expand(p.shape[:2]).reshape(-1)
-    d, g = b.bank.value_grad(p.reshape(-1, 3), obj)
-    return d.view(p.shape[:2]), g.view(p.shape)
+    object-frame slot positions ``p`` (Rt,N,3). Looked up component-major (``p`` from
+    :func:`~hoflow.refine.rig.skin_relative` is a (Rt,3,N) array seen transposed, so the
+    layout costs one copy of whole rows), and the gradient is laid out as ``p``."""
+    Rt, N = p.shape[:2]
+    obj = b.row_obj.index_select(0, sl.rows)[:, None].expand(Rt, N).reshape(-1)
+    d, g = b.bank.value_grad_cm(p.detach().permute(2, 0, 1).reshape(3, -1), obj)
+    return d.view(Rt, N), g.view(3, Rt, N).permute(1, 0, 2).contiguous().transpose(1, 2)
 
 
 def _hinge_energy(hinge: Tensor, p: Tensor, direction: Tensor) -> Tensor:
@@ -137,6 +141,22 @@ def _hinge_energy(hinge: Tensor, p: Tensor, direction: Tensor) -> Tensor:
 # parent of each of the 21 keypoints (16 joints, then the tips of thumb, index, middle,
 # ring, pinky)
 _KP_PARENT = tuple(MANO_PARENTS) + (15, 3, 6, 12, 9)
+
+
+def _chains(parents: tuple[int, ...]) -> torch.Tensor:
+    """(K, L) each keypoint, its parent, ... up to the root, padded with the root (0); the
+    last column is the root for every keypoint."""
+    rows = []
+    for k in range(len(parents)):
+        c = [k]
+        while parents[c[-1]] >= 0:
+            c.append(parents[c[-1]])
+        rows.append(c)
+    L = max(map(len, rows)) + 1
+    return torch.tensor([c[:-1] + [0] * (L - len(c) + 1) for c in rows])
+
+
+_KP_CHAIN = _chains(_KP_PARENT)
 
 
 def _push_direction(b: Batch, sl, kp: Tensor, d_kp: Tensor, p: Tensor, d: Tensor, g: Tensor
@@ -170,13 +190,11 @@ def _push_direction(b: Batch, sl, kp: Tensor, d_kp: Tensor, p: Tensor, d: Tensor
     to_bone = unit(bone - x)
     gi = g[line, col]
     bone_d, bone_g = b.bank.value_grad(bone, b.row_obj[rows])
-    # first keypoint outside up the chain (itself when outside)
-    R = len(kp)
-    anchor: list = [None] * len(_KP_PARENT)
-    for k, par in enumerate(_KP_PARENT):
-        own = torch.full((R,), k, dtype=torch.long, device=b.device)
-        anchor[k] = own if par < 0 else torch.where(d_kp[:, k] > 0, own, anchor[par])
-    anc = torch.stack(anchor, 1)[rows, i0]                                  # (n,)
+    # first keypoint outside up the chain (itself when outside; else the wrist)
+    chain = _KP_CHAIN.to(b.device)[i0]                                      # (n,L)
+    out_ = d_kp[rows[:, None], chain] > 0
+    out_[:, -1] = True                                                      # the wrist
+    anc = chain.gather(1, out_.int().argmax(1, keepdim=True))[:, 0]         # (n,)
     anc_out = d_kp[rows, anc] > 0
     to_anchor = unit(kp[rows, anc] - x)
     out = torch.where(((bone_d > 0) & ((gi * to_bone).sum(-1) < 0))[:, None], to_bone, gi)
@@ -223,7 +241,7 @@ def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int
     lin = ((X - X.detach()) - (1 - tk)[..., None] * (ak - ak.detach())
            - tk[..., None] * (ck - ck.detach()))
     e = (hinge ** 2 - 2.0 * hinge * (lin * u).sum(-1) * 1e3).sum(1)
-    return _per_seq(e, b.row_seq[sl.rows], S), hinge.max(1).values
+    return _per_seq(e, b.row_seq.index_select(0, sl.rows), S), hinge.max(1).values
 
 
 def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
@@ -255,7 +273,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
     R_w, pos = forward_kinematics(rot, b.rest_j, tr)
     rel = relative_transforms(R_w, pos, *b.ref)                               # (R,64,3)
     oR, ot = x.object_pose(b)
-    Rr, tr_o = oR[b.row_objframe], ot[b.row_objframe]                          # per row
+    Rr, tr_o = oR.index_select(0, b.row_objframe), ot.index_select(0, b.row_objframe)  # per row
     # the same motion composed with the row's world -> object change of frame
     e3 = torch.zeros(64, 1, device=b.device)
     e3[3::4] = 1.0
@@ -279,24 +297,28 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             continue
         p = skin_obj(sl)
         d, g = _distances(b, sl, p)
+        seq = b.row_seq.index_select(0, sl.rows)
         with torch.no_grad():
             if sl.push is None:     # corrected directions: once per refresh
                 if kp_o is None:
                     kp_o = torch.bmm(kp - tr_o[:, None], Rr)
-                    d_kp = b.bank.value_grad(kp_o.reshape(-1, 3), b.row_obj.repeat_interleave(
-                        kp.shape[1]), gradient=False)[0].view(len(kp), -1)
+                    d_kp = b.bank.value_grad_cm(
+                        b.to_object_cm(kp, b.row_objframe, oR, ot),
+                        b.row_obj.repeat_interleave(kp.shape[1]), gradient=False)[0].view(
+                            len(kp), -1)
                 sl.push = _push_direction(b, sl, kp_o, d_kp, p, d, g)
             mask, direction = sl.push
             g = torch.where(mask[..., None], direction, g)
-            hinge = torch.relu(b.row_margin[sl.rows][:, None] * 1e3 - d * 1e3) * sl.mask
+            margin = b.row_margin.index_select(0, sl.rows)[:, None]
+            hinge = torch.relu(margin * 1e3 - d * 1e3) * sl.mask
             note_need(sl.rows, hinge.max(1).values)
             inside = torch.relu(-d * 1e3) * sl.mask
             depth = inside.max(1).values
-            depth_sum = depth_sum + _per_seq(inside.sum(1), b.row_seq[sl.rows], S)
-            m = torch.zeros(S, device=b.device).scatter_reduce(0, b.row_seq[sl.rows], depth,
+            depth_sum = depth_sum + _per_seq(inside.sum(1), seq, S)
+            m = torch.zeros(S, device=b.device).scatter_reduce(0, seq, depth,
                                                                "amax")
             depth_max = m if depth_max is None else torch.maximum(depth_max, m)
-        pen = pen + _per_seq(_hinge_energy(hinge, p, -g), b.row_seq[sl.rows], S)
+        pen = pen + _per_seq(_hinge_energy(hinge, p, -g), seq, S)
     out["penetration"] = cfg.w_penetration * pen * (1.0 if parity is None else 2.0)
     # -- contact: the k closest watched region vertices of each held hand-frame
     near = None
@@ -309,7 +331,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             idx = d.topk(k, dim=1, largest=False).indices                    # (Rc,k)
             near = d.gather(1, idx) * 1e3
             # each row's own k (contact_vertices_max): the columns past it are not pulled
-            kr = b.row_contact_k[sl.rows].clamp_max(k)
+            kr = b.row_contact_k.index_select(0, sl.rows).clamp_max(k)
             on = torch.arange(k, device=b.device)[None] < kr[:, None]
             hinge = torch.relu(near - cfg.contact_margin * 1e3) * on
             note_need(sl.rows, hinge.max(1).values)
@@ -317,7 +339,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             gi = g.gather(1, idx[..., None].expand(-1, -1, 3))
         pi = p.gather(1, idx[..., None].expand(-1, -1, 3))
         e = _hinge_energy(hinge, pi, gi)
-        out["contact"] = cfg.w_contact * _per_seq(e, b.row_seq[sl.rows], S)
+        out["contact"] = cfg.w_contact * _per_seq(e, b.row_seq.index_select(0, sl.rows), S)
     else:
         out["contact"] = zero
     if len(b.keep):     # the generated hand's own contact, kept within the margin
@@ -328,7 +350,7 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
         reach = (cfg.contact_margin + cfg.penetration_margin) * 1e3
         hinge = torch.relu(d * 1e3 - reach) * sl.mask
         out["contact"] = out["contact"] + cfg.w_keep * _per_seq(
-            _hinge_energy(hinge, p, g), b.row_seq[sl.rows], S)
+            _hinge_energy(hinge, p, g), b.row_seq.index_select(0, sl.rows), S)
     # -- smoothness of the correction: joints and the smooth vertices (every row, in order)
     corr = torch.cat([pos, Xs], 1) * 1e3 - b.track0
     vel = corr[1:] - corr[:-1]

@@ -32,7 +32,8 @@ import torch
 from torch import Tensor
 
 from hoflow.refine.rig import CAPSULE_SEGMENTS, segment_distance, skin_slots
-from hoflow.refine.select import Slots, make_slots, sample_bounds, segment_samples
+from hoflow.refine.select import (Slots, bound_constants, make_slots, sample_bounds,
+                                  segment_samples)
 
 __all__ = ["hand_hand_slots", "HAND_HAND_BAND", "HAND_HAND_CAPSULES", "NEAR_CAPSULES"]
 
@@ -109,8 +110,7 @@ def _near_vertices(b, params, kp, rb, ra, rig_a, rig_b, partner, seg):
     ds = segment_distance(pts[:, :, :, None], a0n[:, :, None], a1n[:, :, None]
                           ) - radius[near][:, :, None]                        # (n,Cb,F,K)
     ds = torch.minimum(ds.min(-1).values, (skip - half_len[idx])[..., None])
-    lb = sample_bounds(ds.reshape(n, -1), half, rig_b.vertex_segment, rig_b.vertex_fraction,
-                       rig_b.vertex_radius)                                   # (n,V)
+    lb = sample_bounds(ds.reshape(n, -1), half, bound_constants(rig_b))      # (n,V)
     line, v = torch.nonzero(lb < HAND_HAND_BAND, as_tuple=True)
     where = torch.full((b.num_rows,), -1, dtype=torch.long, device=idx.device)
     where[rb[idx]] = torch.arange(n, device=idx.device)

@@ -43,35 +43,32 @@ CAPSULE_SEGMENTS: tuple[tuple[int, int], ...] = tuple(
     + [(15, 16), (3, 17), (6, 18), (12, 19), (9, 20), (1, 4), (4, 10), (10, 7)])
 
 
-def _levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
-    depth = [0] * len(parents)
-    for j in range(1, len(parents)):
-        depth[j] = depth[parents[j]] + 1
-    return [([j for j in range(len(parents)) if depth[j] == d],
-             [parents[j] for j in range(len(parents)) if depth[j] == d])
-            for d in range(1, max(depth) + 1)]
-
-
-_LEVELS = _levels(MANO_PARENTS)
-
-
 def forward_kinematics(rot: Tensor, rest: Tensor, transl: Tensor) -> tuple[Tensor, Tensor]:
     """(R,16,3,3) relative joint rotations, (R,16,3) rest joints, (R,3) translation ->
     world rotations (R,16,3,3) and posed joint positions (R,16,3), metres (one batched
-    matmul per tree depth: 3 below the wrist for MANO's tree)."""
-    R_w: list = [None] * 16
-    pos: list = [None] * 16
-    R_w[0] = rot[:, 0]
-    pos[0] = rest[:, 0] + transl
-    for joints, parents in _LEVELS:
-        Rp = torch.stack([R_w[p] for p in parents], 1)                 # (R,n,3,3)
-        pp = torch.stack([pos[p] for p in parents], 1)
-        off = rest[:, joints] - rest[:, parents]
-        Rj = Rp @ rot[:, joints]
-        pj = pp + (Rp @ off[..., None])[..., 0]
-        for i, j in enumerate(joints):
-            R_w[j], pos[j] = Rj[:, i], pj[:, i]
-    return torch.stack(R_w, 1), torch.stack(pos, 1)
+    matmul per tree depth: 3 below the wrist for MANO's tree).
+
+    MANO's tree is 5 chains of 3 joints below the wrist, joints 1 + 3 f + level, so each
+    depth is the strided slice ``level::3`` (no gathers, ~2x faster than a generic walk)."""
+    R0, p0 = rot[:, 0], rest[:, 0] + transl
+    Rs, ps = [R0[:, None]], [p0[:, None]]
+    Rp, pp, rp = R0[:, None], p0[:, None], rest[:, :1]
+    for level in (1, 2, 3):
+        rj = rest[:, level::3]                                          # (R,5,3)
+        pp = pp + (Rp @ (rj - rp)[..., None])[..., 0]
+        Rp = Rp @ rot[:, level::3]                                      # (R,5,3,3)
+        rp = rj
+        Rs.append(Rp)
+        ps.append(pp)
+    R, n = len(rot), 5
+    R_w = torch.cat([Rs[0], torch.stack(Rs[1:], 2).reshape(R, 3 * n, 3, 3)], 1)
+    pos = torch.cat([ps[0], torch.stack(ps[1:], 2).reshape(R, 3 * n, 3)], 1)
+    return R_w, pos
+
+
+# the slices above are MANO's tree (checked once here)
+assert all(MANO_PARENTS[1 + 3 * f] == 0 and MANO_PARENTS[2 + 3 * f] == 1 + 3 * f
+           and MANO_PARENTS[3 + 3 * f] == 2 + 3 * f for f in range(5))
 
 
 def _qmul(a: Tensor, b: Tensor) -> Tensor:
@@ -110,16 +107,27 @@ def skin_slots(kind: str, params: Tensor, rows: Tensor, weights: Tensor, base: T
     vertices' skinning weights, ``base`` (Rt,N,3) the shaped rest vertex ('dqs') or the
     unposed point of :func:`unpose_lbs` ('lbs'). One batched matmul blends the transforms."""
     C = params.shape[-1]
-    blended = torch.bmm(weights, params.view(-1, 16, C)[rows])              # (Rt,N,C)
+    P = params.view(-1, 16, C).index_select(0, rows)                        # (Rt,16,C)
     if kind == "lbs":
+        blended = torch.bmm(weights, P)                                     # (Rt,N,C)
         A = blended[..., :9].reshape(*blended.shape[:2], 3, 3)
         return (A * base[..., None, :]).sum(-1) + blended[..., 9:]
-    norm = blended[..., :4].norm(dim=-1, keepdim=True)
-    br, bd = blended[..., :4] / norm, blended[..., 4:] / norm
-    w, r = br[..., :1], br[..., 1:]
-    wd, d = bd[..., :1], bd[..., 1:]
-    rotated = base + 2.0 * torch.cross(r, torch.cross(r, base, dim=-1) + w * base, dim=-1)
-    return rotated + 2.0 * (w * d - wd * r + torch.cross(r, d, dim=-1))
+    # dual quaternions blended component-major, (Rt,8,N): the DQS formula then runs on whole
+    # (Rt,N) planes; on (Rt,N,3) arrays (crosses, norms over the last axis, stride-4 slices)
+    # the same arithmetic took ~1.9x as long on a CPU
+    w, r0, r1, r2, wd, d0, d1, d2 = torch.bmm(P.transpose(1, 2), weights.transpose(1, 2)
+                                              ).unbind(1)
+    inv = torch.rsqrt(w * w + r0 * r0 + r1 * r1 + r2 * r2)                  # unit real part
+    w, r0, r1, r2, wd, d0, d1, d2 = (t * inv for t in (w, r0, r1, r2, wd, d0, d1, d2))
+    b0, b1, b2 = base.unbind(-1)
+    # rotated = b + 2 r x (r x b + w b); translation = 2 (w d - wd r + r x d)
+    c0 = r1 * b2 - r2 * b1 + w * b0
+    c1 = r2 * b0 - r0 * b2 + w * b1
+    c2 = r0 * b1 - r1 * b0 + w * b2
+    x0 = b0 + 2.0 * (r1 * c2 - r2 * c1 + w * d0 - wd * r0 + r1 * d2 - r2 * d1)
+    x1 = b1 + 2.0 * (r2 * c0 - r0 * c2 + w * d1 - wd * r1 + r2 * d0 - r0 * d2)
+    x2 = b2 + 2.0 * (r0 * c1 - r1 * c0 + w * d2 - wd * r2 + r0 * d1 - r1 * d0)
+    return torch.stack([x0, x1, x2], -1)
 
 
 def relative_transforms(R_w: Tensor, pos: Tensor, R_ref: Tensor, pos_ref: Tensor) -> Tensor:
@@ -150,14 +158,14 @@ def skin_relative(rel: Tensor, rows: Tensor, z: Tensor) -> Tensor:
     ``a`` from it the difference from re-skinning is ~0.1 a r (dual-quaternion vs linear
     blending at a bent joint, r = 1 cm: 0.2 mm at 0.2 rad): the refinement re-skins exactly
     every few steps."""
-    return torch.bmm(rel[rows].transpose(1, 2), z).transpose(1, 2)
+    return torch.bmm(rel.index_select(0, rows).transpose(1, 2), z).transpose(1, 2)
 
 
 def unpose_lbs(params: Tensor, rows: Tensor, weights: Tensor, posed: Tensor) -> Tensor:
     """The points (Rt,N,3) that :func:`skin_slots` ('lbs') maps to ``posed`` (Rt,N,3) under
     ``params``: the inverse of each vertex's blended affine map (no gradient)."""
     with torch.no_grad():
-        blended = torch.bmm(weights, params.view(-1, 16, 12)[rows])
+        blended = torch.bmm(weights, params.view(-1, 16, 12).index_select(0, rows))
         A = blended[..., :9].reshape(*blended.shape[:2], 3, 3)
         return torch.linalg.solve(A, (posed - blended[..., 9:])[..., None])[..., 0]
 
@@ -212,6 +220,7 @@ class HandRig:
         self.vertex_fraction = torch.as_tensor(frac, dtype=torch.float32, device=device)
         self.limits = hand.joint_limits.detach().float().to(device)
         self.num_vertices = len(v)
+        self._bound_constants = None   # select.bound_constants, made on first use
 
     def rest(self, betas: np.ndarray, device="cpu") -> tuple[Tensor, Tensor]:
         """Shaped rest (zero pose, zero translation) vertices (V,3) and joints (16,3) for

@@ -27,6 +27,7 @@ Error: ``pitch^2 / (8 R)`` on a surface of curvature radius R (0.01 mm for a 4 c
 
 from __future__ import annotations
 
+import functools
 import hashlib
 
 import numpy as np
@@ -52,6 +53,16 @@ class Lattice:
                              got=values.shape)
         self.values, self.lo, self.pitch = values, np.asarray(lo, np.float64), float(pitch)
         self.approximate = bool(approximate)
+        self._tables: dict = {}
+
+    def table(self, device="cpu", dtype=torch.float32) -> Tensor:
+        """The :func:`cell_table` of the values as a torch tensor, built once per device and
+        dtype (a refinement call per sequence would otherwise rebuild it each time)."""
+        key = (str(torch.device(device)), dtype)
+        if key not in self._tables:
+            self._tables[key] = cell_table(torch.as_tensor(self.values, device=device,
+                                                           dtype=dtype))
+        return self._tables[key]
 
 
 def mesh_key(vertices: np.ndarray, faces: np.ndarray) -> str:
@@ -81,32 +92,45 @@ def build_lattice(vertices, faces, pitch: float = 0.002, padding: float = 0.03,
 
 
 def cell_table(values: Tensor) -> Tensor:
-    """(nx-1)*(ny-1)*(nz-1) x 8 table of each lattice cell's corner values (corner order
-    (a,b,c) in {0,1}^3, x slowest) from (nx,ny,nz) node values: one row gather per lookup."""
+    """8 x (nx-1)*(ny-1)*(nz-1) table of each lattice cell's corner values (corner order
+    (a,b,c) in {0,1}^3, x slowest; cells x slowest) from (nx,ny,nz) node values: one column
+    gather per lookup, which lands corner by corner (contiguous rows, see
+    :func:`_trilinear_value_grad`)."""
     v = values
     corners = [v[a:v.shape[0] - 1 + a, b:v.shape[1] - 1 + b, c:v.shape[2] - 1 + c]
                for a in (0, 1) for b in (0, 1) for c in (0, 1)]
-    return torch.stack(corners, -1).reshape(-1, 8).contiguous()
+    return torch.stack([x.reshape(-1) for x in corners]).contiguous()
+
+
+@functools.lru_cache(maxsize=64)
+def _top(dims: tuple[int, int, int], dtype, device) -> Tensor:
+    """(3,1) last node index per axis (made once per lattice shape, not per lookup)."""
+    return torch.tensor([d - 1 for d in dims], dtype=dtype, device=device)[:, None]
 
 
 def _trilinear_value_grad(table: Tensor, lo: Tensor, pitch: float, dims: tuple[int, int, int],
-                          points: Tensor, gradient: bool = True
-                          ) -> tuple[Tensor, Tensor | None]:
-    """Value (P,) and its gradient (P,3) w.r.t. the points (None if not ``gradient``: the
-    vertex selection needs values only, at half the cost), one lattice given as its
-    :func:`cell_table` (see :func:`trilinear`)."""
+                          q: Tensor, gradient: bool = True) -> tuple[Tensor, Tensor | None]:
+    """Value (M,) and its gradient (3,M) w.r.t. the points (None if not ``gradient``: the
+    vertex selection needs values only, at half the cost) of (3,M) points ``q``, one lattice
+    given as its :func:`cell_table` (see :func:`trilinear`).
+
+    Component-major on purpose: on a CPU, torch ops on (M,3) arrays (a stride-3 column, a
+    broadcast (3,) operand, a reduction over the last 3) ran 3-10x slower than the same ops
+    on contiguous (M,) rows (8k points: a subtraction of two columns 11 us against 4 us, a
+    norm over the last axis 75 us against 19 us), which made the lookup ~35 % slower."""
     inv = 1.0 / pitch
-    u = (points - lo) * inv                                    # lattice coordinates
-    top = torch.tensor([d - 1 for d in dims], dtype=u.dtype, device=u.device)
+    u = (q - lo[:, None]) * inv                                # lattice coordinates (3,M)
+    top = _top(dims, u.dtype, u.device)
     uc = torch.minimum(torch.clamp(u, min=0.0), top)
     out_vec = (u - uc) * pitch                                 # metres outside the box
-    outside = out_vec.norm(dim=-1)
+    o0, o1, o2 = out_vec
+    outside = torch.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
     base = torch.minimum(uc.floor(), top - 1)
-    fx, fy, fz = (uc - base).unbind(-1)                        # in [0,1]
-    base = base.long()
+    fx, fy, fz = uc - base                                     # in [0,1]
+    b = base.long()
     _, ny, nz = dims
-    cell = (base[:, 0] * (ny - 1) + base[:, 1]) * (nz - 1) + base[:, 2]
-    c = table.index_select(0, cell).unbind(-1)                 # 8 corners, (P,) each
+    cell = (b[0] * (ny - 1) + b[1]) * (nz - 1) + b[2]
+    c = table.index_select(1, cell)                            # 8 corners, (M,) rows
     # interpolate along z, then y, then x (derivatives alongside)
     z00, z01 = c[0] + fz * (c[1] - c[0]), c[2] + fz * (c[3] - c[2])
     z10, z11 = c[4] + fz * (c[5] - c[4]), c[6] + fz * (c[7] - c[6])
@@ -120,8 +144,8 @@ def _trilinear_value_grad(table: Tensor, lo: Tensor, pitch: float, dims: tuple[i
     gz0, gz1 = d0 + fy * (d1 - d0), d2 + fy * (d3 - d2)
     gz = gz0 + fx * (gz1 - gz0)
     inside = ((u > 0) & (u < top)).to(u.dtype)                 # clamped axes: no interior slope
-    grad = torch.stack([gx, gy, gz], -1) * (inside * inv)
-    grad = grad + out_vec * ((outside > 0) / outside.clamp_min(1e-12))[:, None]
+    grad = torch.stack([gx, gy, gz]) * (inside * inv)
+    grad = grad + out_vec * ((outside > 0) / outside.clamp_min(1e-12))
     return value + outside, grad
 
 
@@ -130,14 +154,14 @@ class _Trilinear(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, points, table, lo, pitch, dims):
-        value, grad = _trilinear_value_grad(table, lo, pitch, dims, points)
+        value, grad = _trilinear_value_grad(table, lo, pitch, dims, points.t().contiguous())
         ctx.save_for_backward(grad)
         return value
 
     @staticmethod
     def backward(ctx, grad_out):
         (grad,) = ctx.saved_tensors
-        return grad_out[:, None] * grad, None, None, None, None
+        return (grad * grad_out).t(), None, None, None, None
 
 
 def trilinear(table: Tensor, lo: Tensor, pitch: float, dims: tuple[int, int, int],
@@ -162,7 +186,7 @@ class SDFBank:
         if not lattices:
             raise InputError("SDFBank", "lattices", "at least one lattice", got=0)
         kw = dict(device=device, dtype=dtype)
-        self.flats = [cell_table(torch.as_tensor(x.values, **kw)) for x in lattices]
+        self.flats = [x.table(device, dtype) for x in lattices]
         self.los = [torch.as_tensor(x.lo, **kw) for x in lattices]
         self.pitches = [x.pitch for x in lattices]
         self.dims = [tuple(int(d) for d in x.values.shape) for x in lattices]
@@ -175,22 +199,30 @@ class SDFBank:
                    ) -> tuple[Tensor, Tensor | None]:
         """Signed distance (P,) and its gradient (P,3) at (P,3) object-frame points, without
         autograd (the refinement's energies use the gradient directly); ``gradient=False``:
-        the distances only (gradient None)."""
+        the distances only (gradient None). (:meth:`value_grad_cm` takes and gives the
+        points and gradients component-major, which is faster.)"""
+        d, g = self.value_grad_cm(points.detach().t(), object_ids, gradient)
+        return d, None if g is None else g.t()
+
+    def value_grad_cm(self, q: Tensor, object_ids: Tensor | int = 0, gradient: bool = True
+                      ) -> tuple[Tensor, Tensor | None]:
+        """:meth:`value_grad` of (3,M) points ``q`` (x, y, z rows): distances (M,) and the
+        gradient (3,M) (None if not ``gradient``)."""
         with torch.no_grad():
-            p = points.detach().to(self.flats[0].dtype)
+            q = q.detach().to(self.flats[0].dtype).contiguous()
             if isinstance(object_ids, int) or len(self.flats) == 1:
                 o = object_ids if isinstance(object_ids, int) else 0
                 return _trilinear_value_grad(self.flats[o], self.los[o], self.pitches[o],
-                                             self.dims[o], p, gradient)
-            val = torch.zeros(len(p), dtype=p.dtype, device=p.device)
-            grad = torch.zeros_like(p) if gradient else None
+                                             self.dims[o], q, gradient)
+            val = torch.zeros(q.shape[1], dtype=q.dtype, device=q.device)
+            grad = torch.zeros_like(q) if gradient else None
             for o in torch.unique(object_ids).tolist():
                 sel = torch.nonzero(object_ids == o).flatten()
                 v, g = _trilinear_value_grad(self.flats[o], self.los[o], self.pitches[o],
-                                             self.dims[o], p[sel], gradient)
+                                             self.dims[o], q[:, sel], gradient)
                 val[sel] = v
                 if gradient:
-                    grad[sel] = g
+                    grad[:, sel] = g
             return val, grad
 
     def sample(self, points: Tensor, object_ids: Tensor | int = 0) -> Tensor:

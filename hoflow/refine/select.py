@@ -23,8 +23,8 @@ from torch import Tensor
 
 from hoflow.refine.rig import CAPSULE_SEGMENTS, skin_slots
 
-__all__ = ["Slots", "make_slots", "vertex_bounds", "segment_samples", "sample_bounds", "select",
-           "SEGMENT_SAMPLES"]
+__all__ = ["Slots", "make_slots", "vertex_bounds", "segment_samples", "sample_bounds",
+           "bound_constants", "select", "SEGMENT_SAMPLES"]
 
 SEGMENT_SAMPLES = 9
 _SKIN_SLACK = 0.004    # m: how far skinning may move a vertex from its rest bone distance
@@ -125,17 +125,31 @@ def segment_samples(kp: Tensor) -> tuple[Tensor, Tensor]:
     return pts, 0.5 * (c - a).norm(dim=-1) / (SEGMENT_SAMPLES - 1)
 
 
-def sample_bounds(d: Tensor, half: Tensor, sid: Tensor, frac: Tensor, rad: Tensor) -> Tensor:
+def bound_constants(rig) -> tuple[Tensor, Tensor, Tensor]:
+    """Per vertex of a :class:`~hoflow.refine.rig.HandRig` (V,) each: its segment, the index
+    (segment x :data:`SEGMENT_SAMPLES` + sample) of the sample nearest its bone point, and
+    its squared rest radius; made once per rig (they are what :func:`sample_bounds` reads
+    at every selection)."""
+    c = getattr(rig, "_bound_constants", None)
+    if c is None:
+        k = (rig.vertex_fraction * (SEGMENT_SAMPLES - 1)).round().long()
+        c = (rig.vertex_segment, rig.vertex_segment * SEGMENT_SAMPLES + k,
+             rig.vertex_radius ** 2)
+        rig._bound_constants = c
+    return c
+
+
+def sample_bounds(d: Tensor, half: Tensor, consts: tuple[Tensor, Tensor, Tensor]) -> Tensor:
     """(R,V) lower bounds of a 1-Lipschitz distance (an SDF, a distance to capsules) at every
     vertex, from its values ``d`` (R,C*F) at the samples of :func:`segment_samples` (spacing
     ``half`` (R,C)): a vertex lies within ``sqrt(radius^2 + half^2)`` (+ the skinning
-    slack) of the sample nearest its bone point. ``sid`` / ``frac`` / ``rad`` (R,V) or (V,):
-    the vertices' segments, fractions along them and rest radii (:class:`HandRig`)."""
+    slack) of the sample nearest its bone point. ``consts``: :func:`bound_constants`, (V,)
+    or per row (R,V)."""
     R = len(d)
-    sid, frac, rad = (t.expand(R, -1) for t in (sid, frac, rad))
-    k = (frac * (SEGMENT_SAMPLES - 1)).round().long()                          # (R,V)
-    ds = d.gather(1, sid * SEGMENT_SAMPLES + k)
-    return ds - torch.sqrt(rad ** 2 + half.gather(1, sid) ** 2) - _SKIN_SLACK
+    sid, sample, rad2 = consts
+    ds = d.gather(1, sample.expand(R, -1))
+    hh = half.gather(1, sid.expand(R, -1))
+    return ds - torch.sqrt(rad2 + hh ** 2) - _SKIN_SLACK
 
 
 def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
@@ -145,13 +159,15 @@ def vertex_bounds(b, kp: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
     pts, half = segment_samples(kp)
     R, C = half.shape
     fr = b.row_objframe
-    p = b.to_object(pts.reshape(R, -1, 3), fr, oR, ot)
-    obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
-    d = b.bank.value_grad(p.reshape(-1, 3), obj, gradient=False)[0]
-    rig = lambda name: torch.stack([getattr(b.rigs[s], name) for _, s in b.tracks]
-                                   )[b.row_track]                              # noqa: E731
-    return sample_bounds(d.view(R, C * SEGMENT_SAMPLES), half, rig("vertex_segment"),
-                         rig("vertex_fraction"), rig("vertex_radius"))
+    q = b.to_object_cm(pts.reshape(R, -1, 3), fr, oR, ot)
+    obj = b.frame_obj[fr][:, None].expand(R, C * SEGMENT_SAMPLES).reshape(-1)
+    d = b.bank.value_grad_cm(q, obj, gradient=False)[0]
+    per_track = [bound_constants(b.rigs[s]) for _, s in b.tracks]
+    if len({id(c) for c in per_track}) == 1:
+        consts = per_track[0]
+    else:
+        consts = tuple(torch.stack(c).index_select(0, b.row_track) for c in zip(*per_track))
+    return sample_bounds(d.view(R, C * SEGMENT_SAMPLES), half, consts)
 
 
 def _bones(b, sl: Slots) -> Slots:
@@ -165,10 +181,10 @@ def _bones(b, sl: Slots) -> Slots:
 
 
 def _sdf(b, sl: Slots, X: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
-    fr = b.row_objframe[sl.rows]
-    p = b.to_object(X, fr, oR, ot)
-    obj = b.frame_obj[fr][:, None].expand(p.shape[:2]).reshape(-1)
-    return b.bank.value_grad(p.reshape(-1, 3), obj, gradient=False)[0].view(p.shape[:2])
+    fr = b.row_objframe.index_select(0, sl.rows)
+    obj = b.frame_obj.index_select(0, fr)[:, None].expand(X.shape[:2]).reshape(-1)
+    q = b.to_object_cm(X, fr, oR, ot)
+    return b.bank.value_grad_cm(q, obj, gradient=False)[0].view(X.shape[:2])
 
 
 def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
@@ -195,11 +211,13 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
             if not len(rows):
                 continue
             reg = b.rigs[side].regions
-            cand = reg[lb[rows][:, reg].topk(min(3 * m, len(reg)), dim=1, largest=False).indices]
+            # (unsorted: make_slots orders the pairs anyway; sorting took 2-3x as long)
+            cand = reg[lb[rows][:, reg].topk(min(3 * m, len(reg)), dim=1, largest=False,
+                                             sorted=False).indices]
             sl = b.fill(Slots(rows, cand, torch.ones(cand.shape, device=dev)))
             x = skin_slots(b.kind, params, sl.rows, sl.weights, sl.base)
             d = _sdf(b, sl, x, oR, ot)
-            idx = d.topk(min(m, cand.shape[1]), dim=1, largest=False).indices
+            idx = d.topk(min(m, cand.shape[1]), dim=1, largest=False, sorted=False).indices
             rows_c.append(rows.repeat_interleave(idx.shape[1]))
             verts_c.append(cand.gather(1, idx).flatten())
             x_c.append(x.gather(1, idx[..., None].expand(-1, -1, 3)).reshape(-1, 3))

@@ -119,3 +119,24 @@ def test_knots_interpolate_frames_and_no_knot_sees_a_single_frame(spacing):
             np.add.at(weight, left, (1 - a) > 0)
             np.add.at(weight, right, a > 0)
             assert weight.min() >= 2, (T, spacing, weight)
+
+
+def test_object_frame_change_component_major_matches_the_closed_form():
+    # Batch.to_object / to_object_cm (what the lattice lookups read): p_obj = R^T (p - t),
+    # from scipy's rotations; the component-major layout is (3, Rt*N) in slot-line order
+    from scipy.spatial.transform import Rotation
+
+    from hoflow.refine.batch import Batch
+
+    rng = np.random.default_rng(3)
+    F, Rt, N = 6, 4, 5
+    R = torch.as_tensor(Rotation.random(F, random_state=3).as_matrix(), dtype=torch.float32)
+    t = torch.as_tensor(rng.normal(size=(F, 3)), dtype=torch.float32)
+    frames = torch.as_tensor([5, 0, 3, 3])
+    p = torch.as_tensor(rng.normal(size=(Rt, N, 3)), dtype=torch.float32)
+    want = np.einsum("rji,rnj->rni", R[frames].numpy(), (p - t[frames][:, None]).numpy())
+    got = Batch.to_object(None, p, frames, R, t)
+    cm = Batch.to_object_cm(None, p, frames, R, t)
+    np.testing.assert_allclose(got.numpy(), want, atol=1e-5)
+    assert cm.shape == (3, Rt * N)
+    np.testing.assert_allclose(cm.t().reshape(Rt, N, 3).numpy(), want, atol=1e-5)

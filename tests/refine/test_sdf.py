@@ -72,6 +72,31 @@ def test_value_grad_is_the_autograd_gradient(sphere_lattice):
     np.testing.assert_allclose(d.numpy(), bank.sample(p).detach().numpy())
 
 
+def test_component_major_lookup_matches_the_sphere(sphere_lattice):
+    # value_grad_cm takes (3, M) points: the same distances as the sphere's closed form, and
+    # the gradient is the outward unit normal (both from the geometry, not from value_grad)
+    bank = SDFBank([sphere_lattice, sphere_lattice], dtype=torch.float64)
+    g = torch.Generator().manual_seed(2)
+    p = torch.randn(3, 500, generator=g, dtype=torch.float64)
+    p = p / p.norm(dim=0, keepdim=True) * (R + (torch.rand(500, generator=g,
+                                                          dtype=torch.float64) - 0.5) * 0.01)
+    for ids in (0, torch.arange(500) % 2):            # one lattice, and two interleaved
+        d, grad = bank.value_grad_cm(p, ids)
+        assert grad.shape == (3, 500)
+        assert (d - (p.norm(dim=0) - R)).abs().max() < 1e-4
+        cos = (grad * p).sum(0) / p.norm(dim=0) / grad.norm(dim=0)
+        assert cos.min() > 0.99
+        d2, g2 = bank.value_grad(p.t().contiguous(), ids)       # the (P, 3) entry point
+        assert torch.equal(d, d2) and torch.equal(grad.t(), g2)
+
+
+def test_lattice_table_is_built_once_per_device_and_dtype(sphere_lattice):
+    a = sphere_lattice.table("cpu", torch.float32)
+    assert sphere_lattice.table("cpu", torch.float32) is a
+    assert sphere_lattice.table("cpu", torch.float64).dtype == torch.float64
+    assert SDFBank([sphere_lattice]).flats[0] is a
+
+
 def test_several_objects_in_one_bank(sphere_lattice):
     s = trimesh.creation.box(extents=[0.1, 0.06, 0.04])
     box = build_lattice(s.vertices, s.faces, pitch=0.002, padding=0.02)
