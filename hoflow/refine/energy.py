@@ -219,12 +219,18 @@ def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int
     seg = torch.as_tensor(CAPSULE_SEGMENTS, device=b.device)
     ra = sl.other
     cap = sl.bone[0]                                                         # (Rh,N,K)
-    line = torch.arange(len(ra), device=b.device)[:, None, None]
-    i0, i1 = seg[cap, 0], seg[cap, 1]
-    a, c = kp[ra[line], i0], kp[ra[line], i1]                                # (Rh,N,K,3)
+    Rh, N, K = cap.shape
+    flat = kp.reshape(-1, 3)
+    base = (ra * kp.shape[1])[:, None, None]
+    # endpoints by flat index_select (4x faster than kp[rows, ids] here, and its backward
+    # an index_add): all K capsules without a gradient, the nearest one with it
+    ends = lambda ids, src: src.index_select(0, (base + ids).reshape(-1)).view(  # noqa: E731
+        *ids.shape, 3)
+    line = torch.arange(Rh, device=b.device)[:, None, None]
     radius = torch.stack([b.rigs[side].capsule_radius for _, side in b.tracks]
                          )[b.row_track[ra]]                                  # (Rh,C)
     with torch.no_grad():
+        a, c = ends(seg[cap, 0], flat.detach()), ends(seg[cap, 1], flat.detach())  # (Rh,N,K,3)
         ab = c - a
         t = (((X[:, :, None] - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)).clamp(0, 1)
         diff = X[:, :, None] - a - t[..., None] * ab
@@ -235,8 +241,8 @@ def _hand_hand(b: Batch, X: Tensor, kp: Tensor, cfg: RefineConfig, S: int
         u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         tk = t.gather(-1, k)[..., 0]
         hinge = torch.relu(cfg.hand_hand_margin * 1e3 - d * 1e3) * sl.mask
-    pick = lambda v: v.gather(2, k[..., None].expand(-1, -1, -1, 3))[:, :, 0]  # noqa: E731
-    ak, ck = pick(a), pick(c)
+        capk = cap.gather(-1, k)                                             # (Rh,N,1)
+    ak, ck = ends(seg[capk, 0], flat)[:, :, 0], ends(seg[capk, 1], flat)[:, :, 0]
     # d(distance) = u . (dX - (1 - t) da - t dc): the vertex and the capsule are pushed apart
     lin = ((X - X.detach()) - (1 - tk)[..., None] * (ak - ak.detach())
            - tk[..., None] * (ck - ck.detach()))

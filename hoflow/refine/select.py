@@ -32,8 +32,8 @@ _SKIN_SLACK = 0.004    # m: how far skinning may move a vertex from its rest bon
 
 @dataclass
 class Slots:
-    """The vertices one term watches, laid out row by row (padded to the longest row):
-    ``rows`` (Rt,) batch rows, ``verts`` (Rt,N) vertex ids, ``mask`` (Rt,N) float (0 =
+    """The vertices one term watches, laid out row by row (padded to the longest line; a
+    long row may take several lines, see :func:`make_slots`): ``rows`` (Rt,) batch rows, ``verts`` (Rt,N) vertex ids, ``mask`` (Rt,N) float (0 =
     padding), ``weights`` (Rt,N,16), ``base`` (Rt,N,3) skinning input, ``v0`` (Rt,N,3) start
     positions (world, m, 'lbs' only); ``other`` (Rt,) the other hand's row (hand-hand slots);
     ``bone`` (penetration slots): each vertex's bone segment as keypoint ids (Rt,N) x 2 and
@@ -67,12 +67,32 @@ class Slots:
                      pick(self.x_ref), pick(self.z))
 
 
+_LINE_COST = 64    # a slot line's fixed cost (its row's 64x3 transform), in slots
+
+
+def line_width(counts: Tensor) -> int:
+    """The line width that lays out rows of ``counts`` pairs most cheaply: each row split into
+    lines of at most that many slots, a line costing its padded width + :data:`_LINE_COST`
+    (one long row no longer pads every line of its set to its length)."""
+    c = counts.double()
+    best, width = None, int(counts.max())
+    for w in (16, 24, 32, 48, 64, 96, 128, 192, 256):
+        if w >= width:
+            break
+        cost = float(torch.ceil(c / w).sum()) * (w + _LINE_COST)
+        if best is None or cost < best[0]:
+            best = (cost, w)
+    full = len(c) * (width + _LINE_COST)
+    return width if best is None or full <= best[0] else best[1]
+
+
 def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
-               groups: Tensor | None = None) -> list[Slots]:
+               groups: Tensor | None = None, split_rows: bool = False) -> list[Slots]:
     """(P,) row and vertex ids of pairs (any order) -> padded :class:`Slots`, rows split in
     ``buckets`` groups of similar length (less padding), or by ``groups`` (a group id per
     batch row: one Slots per id 0, 1, ...); ``x`` (P,3): the pairs' exact positions, laid
-    out as ``x_ref``."""
+    out as ``x_ref``. ``split_rows``: a row may take several lines (of :func:`line_width`
+    slots), for terms that sum over vertices (not the contact term, which ranks a row's)."""
     dev = r.device
     if r.numel() == 0:
         z = torch.zeros(0, dtype=torch.long, device=dev)
@@ -84,6 +104,15 @@ def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
     x = None if x is None else x[order]
     rows, counts = torch.unique_consecutive(r, return_counts=True)
     start = torch.cumsum(counts, 0) - counts
+    if split_rows:      # lines of at most w slots: (row, start, count) per line
+        w = line_width(counts)
+        n_lines = (counts + w - 1) // w
+        k = torch.arange(int(n_lines.sum()), device=dev) - torch.repeat_interleave(
+            torch.cumsum(n_lines, 0) - n_lines, n_lines)
+        rows = torch.repeat_interleave(rows, n_lines)
+        start = torch.repeat_interleave(start, n_lines) + k * w
+        counts = torch.minimum(torch.repeat_interleave(counts, n_lines) - k * w,
+                               torch.full_like(k, w))
     if groups is not None:
         gid = groups[rows]
         parts = [torch.nonzero(gid == k).flatten() for k in range(int(groups.max()) + 1)]
@@ -232,7 +261,7 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
         band[rc] += dmin.clamp(0.0, cfg.contact_reach)
         r, v = torch.nonzero(lb < band[:, None], as_tuple=True)
         keep_r, keep_v, keep_x = [], [], []
-        for sl in make_slots(r, v, buckets=4):
+        for sl in make_slots(r, v, buckets=4, split_rows=True):
             if not len(sl):
                 continue
             b.fill(sl)
@@ -245,5 +274,5 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
             keep_x.append(x[line, col])
         pen = [_bones(b, b.fill(s_)) for s_ in make_slots(
             cat(keep_r, z), cat(keep_v, z), x=cat(keep_x, torch.zeros(0, 3, device=dev)),
-            groups=b.row_frame % 2)]
+            groups=b.row_frame % 2, split_rows=True)]
         return pen, contact, dmin

@@ -71,3 +71,31 @@ def test_how_the_work_is_split(hand):
     assert plan_workers(RefineConfig(cpu_workers=3), torch.device("cpu"), 5) == 3
     assert 1 <= plan_workers(cfg, torch.device("cpu"), 100) <= MAX_AUTO_WORKERS
     assert plan_workers(RefineConfig(cpu_workers=3), torch.device("meta"), 5) == 1
+
+
+def test_slot_layout_holds_every_pair_once_whatever_the_line_split():
+    # make_slots lays (row, vertex) pairs out in padded lines; with split_rows a long row
+    # takes several lines of at most line_width(counts) slots. Either way every pair is in
+    # exactly one slot, on a line of its own row, and the padding is masked out
+    from hoflow.refine.select import line_width, make_slots
+
+    g = torch.Generator().manual_seed(4)
+    counts = torch.tensor([3, 400, 7, 150, 1, 64, 65])
+    r = torch.repeat_interleave(torch.arange(len(counts)) * 3, counts)     # rows 0, 3, 6...
+    v = torch.cat([torch.randperm(1102, generator=g)[:int(c)] for c in counts])
+    perm = torch.randperm(len(r), generator=g)
+    want = sorted(zip(r.tolist(), v.tolist()))
+    groups = torch.arange(int(r.max()) + 1) % 2
+    for split in (False, True):
+        sets = make_slots(r[perm], v[perm], groups=groups, split_rows=split)
+        got = []
+        for k, sl in enumerate(sets):
+            assert (groups[sl.rows] == k).all()
+            for line in range(len(sl)):
+                cols = torch.nonzero(sl.mask[line] > 0).flatten()
+                got += [(int(sl.rows[line]), int(sl.verts[line, c])) for c in cols]
+                if split:
+                    assert len(cols) <= line_width(counts)
+        assert sorted(got) == want
+    w = line_width(counts)
+    assert 16 <= w < 400     # the 400-pair row no longer sets every line's width
