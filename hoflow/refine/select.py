@@ -99,9 +99,11 @@ def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
         n = 1 if groups is None else int(groups.max()) + 1
         return [Slots(z, z[:, None], torch.zeros(0, 1, device=dev),
                       x_ref=torch.zeros(0, 1, 3, device=dev)) for _ in range(n)]
-    order = torch.argsort(r * (int(v.max()) + 1) + v)
-    r, v = r[order], v[order]
-    x = None if x is None else x[order]
+    key = r * (int(v.max()) + 1) + v
+    if len(key) > 1 and not bool((key[1:] >= key[:-1]).all()):   # (nonzero's are in order)
+        order = torch.argsort(key)
+        r, v = r.index_select(0, order), v.index_select(0, order)
+        x = None if x is None else x.index_select(0, order)
     rows, counts = torch.unique_consecutive(r, return_counts=True)
     start = torch.cumsum(counts, 0) - counts
     if split_rows:      # lines of at most w slots: (row, start, count) per line
@@ -132,14 +134,16 @@ def make_slots(r: Tensor, v: Tensor, buckets: int = 1, x: Tensor | None = None,
         col = torch.arange(int(c.sum()), device=dev) - torch.repeat_interleave(
             torch.cumsum(c, 0) - c, c)
         src = torch.repeat_interleave(start[part], c) + col
-        verts = torch.zeros(len(part), n, dtype=torch.long, device=dev)
-        mask = torch.zeros(len(part), n, device=dev)
-        verts[line, col] = v[src]
-        mask[line, col] = 1.0
-        sl = Slots(rows[part], verts, mask)
+        at = line * n + col                   # flat slot index (faster than [line, col])
+        verts = torch.zeros(len(part) * n, dtype=torch.long, device=dev)
+        mask = torch.zeros(len(part) * n, device=dev)
+        verts[at] = v.index_select(0, src)
+        mask[at] = 1.0
+        sl = Slots(rows[part], verts.view(len(part), n), mask.view(len(part), n))
         if x is not None:
-            sl.x_ref = torch.zeros(len(part), n, 3, device=dev)
-            sl.x_ref[line, col] = x[src]
+            xr = torch.zeros(len(part) * n, 3, device=dev)
+            xr[at] = x.index_select(0, src)
+            sl.x_ref = xr.view(len(part), n, 3)
         out.append(sl)
     return out
 
