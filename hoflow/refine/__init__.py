@@ -14,8 +14,9 @@ hand-hand penetration (one hand's vertices against the other's bone capsules), s
 the correction (velocity and acceleration of joints and vertices), and a prior that keeps the
 result near the generated parameters and inside the model's joint limits. Adam (default) or
 L-BFGS; the hand is skinned only at the vertices each term needs (:mod:`.rig`), which is what
-keeps a one-hand 160-frame sequence at ~0.75-1.5 s on one core of the 2-core CPUs here
-(two VMs of the same name; ``benchmarks/refine.py``). Held-out samples
+keeps a one-hand 160-frame sequence at ~0.8 s on one core of the 2-core CPUs here
+(two VMs of the same name; ``benchmarks/refine.py``; the ops on a fixed workload:
+``benchmarks/refine_ops.py``). Held-out samples
 (``benchmarks/refine_heldout.py``) take longer: more of the hand is inside the object, and
 about one in five is still deep inside after the first round and gets a second one
 (:func:`~hoflow.refine.core.refine_sequences`). On a CPU each sequence is refined on its own
