@@ -76,8 +76,11 @@ class RefineConfig:
     # (the full lr's first steps undo much of what the first round settled). On 32 held-out
     # samples: IV_r 0.61 -> 0.28 cm^3 (full lr: 0.31; 20 more: 0.36, at the full lr 0.61);
     # on all 258, about 1 sequence in 5 and +15 % time (30 more for every sequence: IV_r
-    # 0.55 -> 0.27, +85 %; benchmarks/results/refine_heldout.md)
-    extra_iterations: int = 30
+    # 0.55 -> 0.27, +85 %; benchmarks/results/refine_heldout.md). 60, not 30: the demo's hard
+    # sample ('pick up the mug', seed 0, a hand 3 cm inside the mug) ended 0.66-1.59 cm^3
+    # inside over 6 draws of 1e-6 m noise on its input with 30 (the optimisation is chaotic
+    # at that scale), 0.49-0.73 with 60 (eighth session)
+    extra_iterations: int = 60
     extra_depth_sum: float = 0.004
     extra_lr_fraction: float = 0.5
     # -- weights (energies per frame; lengths in mm, angles in rad) --------------------------
