@@ -47,7 +47,7 @@ from hoflow.config.refine import RefineConfig
 from hoflow.hands.base import MANO_PARENTS
 from hoflow.refine.batch import Batch
 from hoflow.refine.rig import (CAPSULE_SEGMENTS, forward_kinematics, joint_params,
-                               relative_transforms, segment_distance, skin_relative)
+                               relative_transforms, skin_relative)
 from hoflow.rotations import axis_angle_to_matrix
 
 __all__ = ["Variables", "evaluate", "reselect", "TERMS", "ORIENT_SCALE", "POSE_SCALE",
