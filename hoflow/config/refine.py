@@ -48,6 +48,21 @@ class RefineConfig:
     # steps are ~lr whatever the gradient, so a hand 3 mm inside a still object was thrown
     # 1-2 cm off (benchmarks/results/refine_heldout.md, sixth session)
     limit_free_steps: bool = True
+    # in a sequence that is nearly right (no knot with more than step_bound_until to fix at
+    # the first step), each knot's Adam update is scaled so that no hand vertex moves
+    # (bounded from the update's size) farther than the knot still has to fix (at least
+    # step_bound_floor). Adam's first step is ~lr in every parameter whatever the gradient,
+    # so a grip 1.5-3 mm inside a held object was thrown and pulled back, ending 1-10 cm from
+    # where it was (the ground truth itself, refined: CR_r 0.029 -> 0.014, Phy 0.63 -> 0.50).
+    # Not in deeper sequences (nor the second round): bounded there, hands 3 cm inside a mug
+    # or in the walls of tubs and bowls stayed inside, their way out being longer than their
+    # depth (258 held-out raw samples with every knot bounded: CR_r 0.0194 -> 0.0240 but
+    # IV_r 0.17 -> 0.43 cm^3). 4 mm: every one of the 258 samples is refined as before, bit
+    # for bit (5 mm bounds 7 of them: one bowl 2.2 -> 7.0 cm^3); refining the ground truth,
+    # CR_r 0.0139 -> 0.0212 and Phy 0.495 -> 0.610 (benchmarks/results/refine_heldout.md)
+    step_bound: bool = True
+    step_bound_floor: float = 0.0005
+    step_bound_until: float = 0.004
     adam_beta1: float = 0.5           # little momentum: no overshoot when a hinge switches off
     adam_beta2: float = 0.99
     # Adam's eps, in energy per parameter unit: gradients well below it (a fraction of a mm of
@@ -162,7 +177,7 @@ class RefineConfig:
                                       "knot_frames"))
         check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
                        + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
-                          "extra_depth_sum",
+                          "extra_depth_sum", "step_bound_floor",
                           "penetration_margin", "contact_margin", "hand_hand_margin",
                           "hold_padding"], minimum=0)
         for name in ("lr", "extra_lr_fraction", "adam_beta2", "penetration_band",
@@ -178,6 +193,9 @@ class RefineConfig:
         if self.keep_depth is not None and not -self.contact_reach < self.keep_depth < 1.0:
             raise InputError(source, "keep_depth", "None or metres in (-contact_reach, 1)",
                              got=self.keep_depth)
+        if not self.step_bound_until > 0:
+            raise InputError(source, "step_bound_until", "a positive length in metres",
+                             got=self.step_bound_until)
         cpm = self.contact_penetration_margin
         if cpm is not None and not -0.005 <= cpm < self.penetration_band:
             raise InputError(source, "contact_penetration_margin", "None or metres in "

@@ -12,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from hoflow.config.refine import RefineConfig
 from hoflow.data.sequence import Sequence
@@ -242,6 +243,7 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
                          cfg.adam_eps)
         active = torch.ones(b.num_seqs, dtype=torch.bool, device=b.device)
         below = torch.zeros_like(active)
+        start: dict = {}      # the step bound's state (each knot's first need)
         for k in range(n_adam):
             opt.lr = cfg.lr * 1e3 * (1.0 - (1.0 - cfg.lr_final_fraction) * k / max(1, n_adam - 1))
             last_phase = k == n_adam - cfg.final_full_steps   # the full steps see every vertex
@@ -260,7 +262,7 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
             for p in params:
                 p.grad = None
             e["objective"].sum().backward()
-            opt.step(active, _free_steps(b, e, cfg))
+            opt.step(active, _free_steps(b, e, cfg), _step_bound(b, e, cfg, start))
             done += 1
             tick(done)
         reselect(b, x)
@@ -296,14 +298,60 @@ def _free_steps(b: Batch, e: dict, cfg: RefineConfig) -> list | None:
     samples: not-held frames 0-3 mm inside at the start ended a median 9.7 mm away)."""
     if not cfg.limit_free_steps:
         return None
-    left, right, a = b.row_knots
-    need = e["row_need_mm"]
-    k = torch.zeros(b.num_knots, device=b.device).scatter_reduce_(0, left, need, "amax")
-    k.scatter_reduce_(0, right, need * (a > 0), "amax")
+    k = _knot_need(b, e)
     free = ~b.contact_knots
     scale = torch.where(free, (k / (cfg.lr * 1e3)).clamp(FREE_STEP_FLOOR, 1.0),
                         torch.ones_like(k))
     return [(scale[:, None], (free & (k <= 0))[:, None])] * 3 + [None, None]
+
+
+# how far (mm) a vertex moves per parameter unit, at most: a wrist rotation unit is 1 mm at
+# 0.1 m (the fingertips are up to 0.2 m away); a finger rotation unit 1 mm at 5 cm, the
+# vertices past the knuckle, middle and end joints up to 9, 5 and 2.5 cm away
+_WRIST_LEVER = 2.0
+_FINGER_LEVER = (1.8, 1.0, 0.5)
+
+
+def _step_bound(b: Batch, e: dict, cfg: RefineConfig, start: dict):
+    """None, or (``cfg.step_bound``) the function that scales each knot's proposed Adam
+    update (go, hp, tr, ...) so that no hand vertex moves farther than the knot still needs:
+    the largest travel its rows' watched vertices have left (:func:`evaluate`'s
+    'row_need_mm'; at least ``step_bound_floor``), the vertex's move bounded from the
+    update's size with the levers above. Only in the sequences that are nearly right: no
+    knot needing more than ``step_bound_until`` at the first step (``start`` keeps which).
+
+    Why: Adam's first step is about ``lr`` in every parameter whatever the gradient's size
+    (its update is m / sqrt(v), the gradient's sign at the first step), so a hand a couple
+    of mm inside a held object moved 10 mm in each of its 51 parameters at once: thrown,
+    then pulled back by the contact term, it ended 1-10 cm from where it was (the ground
+    truth's own hands, refined: a median 25 mm on held frames 1-2 mm inside)."""
+    if not cfg.step_bound:
+        return None
+    k = _knot_need(b, e).clamp_min(cfg.step_bound_floor * 1e3)
+    if "free" not in start:     # sequences that need more than step_bound_until somewhere
+        deep = torch.zeros(b.num_seqs, device=b.device).scatter_reduce_(
+            0, b.knot_seq, k, "amax")
+        start["free"] = (deep > cfg.step_bound_until * 1e3)[b.knot_seq]
+    if bool(start["free"].all()):
+        return None             # (exactly as unbounded, and without the extra ops)
+    k = torch.where(start["free"], torch.full_like(k, 1e9), k)
+    lever = torch.tensor(_FINGER_LEVER, device=b.device)
+
+    def bound(updates):
+        go, hp, tr = updates[:3]
+        fingers = (hp.view(-1, 5, 3, 3).norm(dim=-1) * lever).sum(-1).amax(-1)
+        reach = tr.norm(dim=-1) + _WRIST_LEVER * go.norm(dim=-1) + fingers
+        f = (k / reach.clamp_min(1e-9)).clamp(max=1.0)[:, None]
+        return [f, f, f] + [None] * (len(updates) - 3)
+    return bound
+
+
+def _knot_need(b: Batch, e: dict) -> Tensor:
+    """(K,) mm: per knot, the largest 'row_need_mm' of the rows that weigh on it."""
+    left, right, a = b.row_knots
+    need = e["row_need_mm"]
+    k = torch.zeros(b.num_knots, device=b.device).scatter_reduce_(0, left, need, "amax")
+    return k.scatter_reduce_(0, right, need * (a > 0), "amax")
 
 
 def _second_round(b: Batch, x: Variables, seqs, hands, object_ids, cfg: RefineConfig,
@@ -329,7 +377,8 @@ def _second_round(b: Batch, x: Variables, seqs, hands, object_ids, cfg: RefineCo
             dst.copy_(src[m])
     reselect(b2, x2)
     steps = _optimise(b2, x2, replace(cfg, iterations=cfg.extra_iterations,
-                                      lr=cfg.lr * cfg.extra_lr_fraction), lambda k: None)
+                                      lr=cfg.lr * cfg.extra_lr_fraction,
+                                      step_bound=False), lambda k: None)
     with torch.no_grad():
         for src, dst, m in zip(x.tensors(), x2.tensors(), masks):
             src[m] = dst.detach()

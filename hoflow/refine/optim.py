@@ -3,7 +3,8 @@ depend on what else is in the batch (as a generated sample does not).
 
 * :class:`MaskedAdam` — Adam (elementwise, so sequences never interact), with a per-sequence
   freeze: a sequence stops moving once nothing of it is deeper than ``adam_until``; and
-  optional per-knot step scales and momentum drops (the caller's step limits).
+  optional per-knot step scales and momentum drops (the caller's step limits), and a bound
+  applied to each step's proposed update (the caller's: :func:`hoflow.refine.core._step_bound`).
 * :class:`BatchLBFGS` — L-BFGS with one memory, one step length and one line search per
   sequence, one batch evaluation per step: every sequence either accepts its trial point
   (Armijo sufficient decrease) and takes a new L-BFGS direction, or halves its step.
@@ -36,13 +37,16 @@ class MaskedAdam:
         self.t = None   # per-knot step counts (bias correction), per tensor
 
     @torch.no_grad()
-    def step(self, active: Tensor, limits: list | None = None) -> None:
+    def step(self, active: Tensor, limits: list | None = None, bound=None) -> None:
         """One step for the sequences ``active`` (S,) bool; gradients in ``p.grad``;
         ``limits``: per tensor None or (scale (K,1), drop (K,1) bool): the knots' steps as
-        fractions of ``lr``, and the knots whose momentum is dropped before this step."""
+        fractions of ``lr``, and the knots whose momentum is dropped before this step.
+        ``bound``: None or a function of the proposed updates (one per tensor) returning
+        per tensor a (K,1) factor (or None) applied to them."""
         if self.t is None:
             self.t = [torch.zeros(len(p), device=p.device) for p in self.params]
         limits = limits or [None] * len(self.params)
+        updates = []
         for p, m, v, t, ks, lim in zip(self.params, self.m, self.v, self.t, self.knot_seq,
                                        limits):
             sc = None
@@ -59,7 +63,10 @@ class MaskedAdam:
             mh = m / (1 - self.b1 ** tc)
             vh = v / (1 - self.b2 ** tc)
             lr = self.lr if sc is None else self.lr * sc
-            p.sub_(w * lr * mh / (vh.sqrt() + self.eps))
+            updates.append(w * lr * mh / (vh.sqrt() + self.eps))
+        factors = bound(updates) if bound is not None else [None] * len(updates)
+        for p, u, f in zip(self.params, updates, factors):
+            p.sub_(u if f is None else u * f)
 
 
 class BatchLBFGS:

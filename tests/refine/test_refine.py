@@ -40,7 +40,8 @@ def test_shallow_in_a_still_sphere_is_not_thrown_off(hand):
     d = sphere_distance(refine(seq, hand).sequence, hand)
     assert d.min() > 0.0
     assert d.min(axis=1).max() < 0.003
-    flung = sphere_distance(refine(seq, hand, limit_free_steps=False).sequence, hand)
+    flung = sphere_distance(refine(seq, hand, limit_free_steps=False, step_bound=False
+                                   ).sequence, hand)
     assert flung.min(axis=1).min() > 0.01          # what it did before: 1.7 cm off
 
 
@@ -93,6 +94,30 @@ def test_resting_in_contact_stays_put(hand, resting_grasp):
     out = refine(seq, hand).sequence
     move = np.linalg.norm(hand_vertices(out, hand) - hand_vertices(seq, hand), axis=-1)
     assert move.max() < 0.001
+
+
+@pytest.mark.parametrize("depth", [0.0015, 0.0025])
+def test_a_grip_sunk_into_a_held_sphere_is_pushed_out_not_thrown(hand, resting_grasp, depth):
+    # the resting grasp with the sphere grown so its deepest vertex is `depth` inside: it has
+    # depth + the 1 mm margin to travel. Adam's first step is about lr (10 mm) in every
+    # parameter whatever the gradient's size, so without the step bound the hand was thrown
+    # and brought back: vertices moved 10 cm (median 2-3 cm), the grip ending still inside
+    import dataclasses
+
+    seq, radius = resting_grasp
+    r = radius + 3e-4 + depth
+    seq = dataclasses.replace(seq, object=sphere(r))
+    assert sphere_distance(seq, hand, r).min() == pytest.approx(-depth, abs=2e-5)
+    out = refine(seq, hand).sequence
+    d = sphere_distance(out, hand, r)
+    move = np.linalg.norm(hand_vertices(out, hand) - hand_vertices(seq, hand), axis=-1)
+    assert d.min() > 0.0                          # out, on every frame
+    assert d.min(axis=1).max() < 0.001            # and still touching on every frame
+    assert np.median(move) < depth + 0.001        # about the travel it needs
+    assert move.max() < 0.02
+    thrown = refine(seq, hand, step_bound=False).sequence
+    assert np.linalg.norm(hand_vertices(thrown, hand) - hand_vertices(seq, hand),
+                          axis=-1).max() > 0.05  # what it did before
 
 
 def test_hovering_near_a_moving_object_is_pulled_into_contact(hand):
@@ -338,7 +363,8 @@ def test_second_round_refines_only_the_sequences_still_deep(hand):
 def test_kept_contact_stays_near_the_surface(hand):
     # a flat hand 4 mm inside a held sphere: pushed out, the region vertices that the
     # generated hand had within contact_margin stay near the surface with keep_contact_vertices
-    # (the farthest within 9 mm; 13 mm without: only the k closest are pulled then)
+    # (the farthest within 9 mm; 13 mm without: only the k closest are pulled then). The
+    # step bound off: it alone keeps this hand within 8.3 mm (it is not thrown)
     from hoflow.hands.regions import contact_regions
 
     seq = make_scene(hand, gap=-0.004, moving=True)
@@ -346,7 +372,8 @@ def test_kept_contact_stays_near_the_surface(hand):
     near = sphere_distance(seq, hand)[:, reg] < RefineConfig().contact_margin
     far = {}
     for n in (0, 60):
-        d = sphere_distance(refine(seq, hand, keep_contact_vertices=n).sequence, hand)
+        d = sphere_distance(refine(seq, hand, keep_contact_vertices=n, step_bound=False
+                                   ).sequence, hand)
         assert d.min() > -0.001
         far[n] = d[:, reg][near].max()
     assert far[60] < 0.009 < 0.012 < far[0]
