@@ -222,7 +222,9 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
     'adam': ``iterations`` steps (watched vertices chosen anew every ``reselect_every``, and
     when the last ``final_full_steps`` begin: a vertex that moved into the object unwatched
     since the last choice is then seen by the steps that evaluate every frame; on knots no
-    contact row uses, steps no longer than what is left to fix: :func:`_free_steps`).
+    contact row uses, steps no longer than what is left to fix: :func:`_free_steps`; in a
+    nearly right sequence, no vertex moving farther than its knot still needs:
+    :func:`_step_bound`).
     'lbfgs': ``iterations`` evaluations, a fresh memory after each re-selection (after Adam:
     one re-selection at its start, none within its few steps).
     'adam+lbfgs': Adam (robust where the push direction is corrected inside thin walls, fast
@@ -262,7 +264,8 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
             for p in params:
                 p.grad = None
             e["objective"].sum().backward()
-            opt.step(active, _free_steps(b, e, cfg), _step_bound(b, e, cfg, start))
+            need = _knot_need(b, e)
+            opt.step(active, _free_steps(b, need, cfg), _step_bound(b, need, cfg, start))
             done += 1
             tick(done)
         reselect(b, x)
@@ -286,23 +289,22 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
     return done
 
 
-def _free_steps(b: Batch, e: dict, cfg: RefineConfig) -> list | None:
+def _free_steps(b: Batch, need: Tensor, cfg: RefineConfig) -> list | None:
     """Adam's step limits for the knots that no contact row touches (nothing holds the hand
     there: no contact term pulls it back), per optimised tensor: (scale (K,1), drop (K,1)) or
     None. ``scale``: each knot's step as a fraction of ``lr``, the largest distance a watched
-    vertex of its frames still has to travel past its margin (:func:`evaluate`'s
-    'row_need_mm'), in units of lr, within [:data:`FREE_STEP_FLOOR`, 1] (1 on contact knots);
+    vertex of its frames still has to travel past its margin (``need``, :func:`_knot_need`),
+    in units of lr, within [:data:`FREE_STEP_FLOOR`, 1] (1 on contact knots);
     ``drop``: free knots with nothing left to fix, whose momentum is dropped. Why: Adam's
     first steps are about lr each whatever the gradient's size, and its momentum carries on
     for a few more, so a hand 3 mm inside a still object was thrown 1-2 cm off (258 held-out
     samples: not-held frames 0-3 mm inside at the start ended a median 9.7 mm away)."""
     if not cfg.limit_free_steps:
         return None
-    k = _knot_need(b, e)
     free = ~b.contact_knots
-    scale = torch.where(free, (k / (cfg.lr * 1e3)).clamp(FREE_STEP_FLOOR, 1.0),
-                        torch.ones_like(k))
-    return [(scale[:, None], (free & (k <= 0))[:, None])] * 3 + [None, None]
+    scale = torch.where(free, (need / (cfg.lr * 1e3)).clamp(FREE_STEP_FLOOR, 1.0),
+                        torch.ones_like(need))
+    return [(scale[:, None], (free & (need <= 0))[:, None])] * 3 + [None, None]
 
 
 # how far (mm) a vertex moves per parameter unit, at most: a wrist rotation unit is 1 mm at
@@ -312,11 +314,11 @@ _WRIST_LEVER = 2.0
 _FINGER_LEVER = (1.8, 1.0, 0.5)
 
 
-def _step_bound(b: Batch, e: dict, cfg: RefineConfig, start: dict):
+def _step_bound(b: Batch, need: Tensor, cfg: RefineConfig, start: dict):
     """None, or (``cfg.step_bound``) the function that scales each knot's proposed Adam
     update (go, hp, tr, ...) so that no hand vertex moves farther than the knot still needs:
-    the largest travel its rows' watched vertices have left (:func:`evaluate`'s
-    'row_need_mm'; at least ``step_bound_floor``), the vertex's move bounded from the
+    the largest travel its rows' watched vertices have left (``need``, :func:`_knot_need`;
+    at least ``step_bound_floor``), the vertex's move bounded from the
     update's size with the levers above. Only in the sequences that are nearly right: no
     knot needing more than ``step_bound_until`` at the first step (``start`` keeps which).
 
@@ -327,7 +329,7 @@ def _step_bound(b: Batch, e: dict, cfg: RefineConfig, start: dict):
     truth's own hands, refined: a median 25 mm on held frames 1-2 mm inside)."""
     if not cfg.step_bound:
         return None
-    k = _knot_need(b, e).clamp_min(cfg.step_bound_floor * 1e3)
+    k = need.clamp_min(cfg.step_bound_floor * 1e3)
     if "free" not in start:     # sequences that need more than step_bound_until somewhere
         deep = torch.zeros(b.num_seqs, device=b.device).scatter_reduce_(
             0, b.knot_seq, k, "amax")
