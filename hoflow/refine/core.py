@@ -245,7 +245,7 @@ def _optimise(b: Batch, x: Variables, cfg: RefineConfig, tick) -> int:
                          cfg.adam_eps)
         active = torch.ones(b.num_seqs, dtype=torch.bool, device=b.device)
         below = torch.zeros_like(active)
-        start: dict = {}      # the step bound's state (each knot's first need)
+        start: dict = {}      # the step bound's state: which knots it leaves free
         for k in range(n_adam):
             opt.lr = cfg.lr * 1e3 * (1.0 - (1.0 - cfg.lr_final_fraction) * k / max(1, n_adam - 1))
             last_phase = k == n_adam - cfg.final_full_steps   # the full steps see every vertex
@@ -318,9 +318,9 @@ def _step_bound(b: Batch, need: Tensor, cfg: RefineConfig, start: dict):
     """None, or (``cfg.step_bound``) the function that scales each knot's proposed Adam
     update (go, hp, tr, ...) so that no hand vertex moves farther than the knot still needs:
     the largest travel its rows' watched vertices have left (``need``, :func:`_knot_need`;
-    at least ``step_bound_floor``), the vertex's move bounded from the
-    update's size with the levers above. Only in the sequences that are nearly right: no
-    knot needing more than ``step_bound_until`` at the first step (``start`` keeps which).
+    at least ``step_bound_floor``), the vertex's move bounded from the update's size with
+    the levers above. Only in the sequences that are nearly right: no knot needing more than
+    ``step_bound_until`` at the first step (``start`` keeps which knots are left free).
 
     Why: Adam's first step is about ``lr`` in every parameter whatever the gradient's size
     (its update is m / sqrt(v), the gradient's sign at the first step), so a hand a couple
@@ -336,14 +336,14 @@ def _step_bound(b: Batch, need: Tensor, cfg: RefineConfig, start: dict):
         start["free"] = (deep > cfg.step_bound_until * 1e3)[b.knot_seq]
     if bool(start["free"].all()):
         return None             # (exactly as unbounded, and without the extra ops)
-    k = torch.where(start["free"], torch.full_like(k, 1e9), k)
+    free = start["free"][:, None]
     lever = torch.tensor(_FINGER_LEVER, device=b.device)
 
     def bound(updates):
         go, hp, tr = updates[:3]
         fingers = (hp.view(-1, 5, 3, 3).norm(dim=-1) * lever).sum(-1).amax(-1)
         reach = tr.norm(dim=-1) + _WRIST_LEVER * go.norm(dim=-1) + fingers
-        f = (k / reach.clamp_min(1e-9)).clamp(max=1.0)[:, None]
+        f = (k / reach.clamp_min(1e-9)).clamp(max=1.0)[:, None].masked_fill(free, 1.0)
         return [f, f, f] + [None] * (len(updates) - 3)
     return bound
 
