@@ -110,8 +110,9 @@ def main(argv=None) -> int:
                                        "/work/runs/final/raw --limit 32 --set iterations=40")
     p.add_argument("raw", help="folder of raw motion files")
     p.add_argument("--limit", type=int, default=None, help="the first N files (sorted)")
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="RefineConfig overrides of the measured setting")
+    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="RefineConfig overrides of the measured setting (repeatable: "
+                        "--set a=1 b=2 or --set a=1 --set b=2)")
     p.add_argument("--save", default=None, help="write the refined motion files here")
     p.add_argument("--batch", type=int, default=1, help="sequences per refine call")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")

@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.text.strip():
             raise InputError("--text", None, "a non-empty prompt")
         check_checkpoint(args.checkpoint)
+        options = output_options(args)     # (--refine-set is checked here)
         check_output_dir(args.out)
         check_hand(args)
         obj = builtin_object(args.object_family, args.seed)
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device,
                                         mano_dir=args.mano_dir)
     done = write_outputs(pipe, [(args.text.strip(), obj)], args.out, names=names,
-                         **output_options(args))
+                         **options)
     refined = (f", refinement {done.refine_wall_seconds / max(1, done.sequences):.2f} s"
                if done.refined else "; raw output, not refined")
     print(f"demo: {done.sequences} sample(s) of '{args.text}' in "

@@ -31,6 +31,7 @@ EXAMPLES = f"""examples:
       --steps 18 --cfg 1.5 --solver heun --device cuda
   hoflow generate --text "lift the mug" --object mug.obj --no-refine     # raw model output
   hoflow generate --text "lift the mug" --object mug.obj --refine-steps 100
+  hoflow generate --text "lift the mug" --object mug.obj --refine-set w_contact_shallow=30
   hoflow generate --text "lift the box with both hands" --object box.obj --hands both
 
 --steps is the number of unmasking iterations (the paper's 18); --ode-steps the flow-head
@@ -39,7 +40,8 @@ at least 1. A checkpoint with a distilled few-step head (the bundled one) uses i
 --solver, --ode-steps or another --cfg asks for the multi-step ODE head. Every sample is then refined (on by default): its
 hand poses are optimised against penetrating the object, missing contact while the object
 moves, hand-hand penetration and jitter, staying close to what the model generated
-(--refine-steps optimiser steps, default {REFINE_STEPS}; --no-refine: the raw model output). Each
+(--refine-steps optimiser steps, default {REFINE_STEPS}; --refine-set KEY=VALUE any RefineConfig
+setting, e.g. w_contact_shallow=30 for a firmer grip; --no-refine: the raw model output). Each
 sample is written as a motion file (.npz, see README; its metadata records the refinement
 settings), plus index.html (a self-contained viewer) and metrics.json (contact, penetration,
 Phy per sample, refined and raw side by side). --force replaces only files hoflow wrote,
@@ -91,6 +93,10 @@ def add_sampling_args(p: argparse.ArgumentParser) -> None:
                      help=f"refinement optimiser steps, 1..{MAX_REFINE_STEPS} (default "
                           f"{REFINE_STEPS}; a sample still deep inside the object after them "
                           f"gets {RefineConfig().extra_iterations} more)")
+    ref.add_argument("--refine-set", nargs="+", action="extend", default=None,
+                     metavar="KEY=VALUE",
+                     help="refinement settings (hoflow.config.RefineConfig fields, JSON values), "
+                          "e.g. --refine-set iterations=50 w_contact_shallow=30")
     p.add_argument("--no-view", action="store_true", help="skip the viewer page")
     p.add_argument("--no-metrics", action="store_true", help="skip the metrics summary")
     p.add_argument("--force", action="store_true",
@@ -122,10 +128,16 @@ def output_options(args: argparse.Namespace) -> dict:
 
 
 def refine_option(args: argparse.Namespace):
-    """``write_outputs``' ``refine`` from --no-refine / --refine-steps: False (raw), True (the
-    defaults) or the settings dict (``RefineConfig.from_dict``)."""
+    """``write_outputs``' ``refine`` from --no-refine / --refine-steps / --refine-set: False
+    (raw), True (the defaults) or the settings dict (``RefineConfig.from_dict``)."""
     if args.no_refine:
         return False
+    if args.refine_set:     # checked here, before the model loads: one line naming the key
+        from hoflow.utils.options import parse_key_values
+
+        settings = parse_key_values(args.refine_set, "--refine-set")
+        RefineConfig.from_dict(settings, source="--refine-set")
+        return settings
     return True if args.refine_steps is None else {"iterations": args.refine_steps}
 
 
@@ -202,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
 
     with stage("checking inputs"):  # cheapest first; the meshes last (they take the longest)
         check_checkpoint(args.checkpoint)
+        options = output_options(args)     # (--refine-set is checked here)
         rows = _rows(args)
         # names from every valid row, so a row skipped for its mesh renames no other output
         stems = unique_names([f"{slug(t)}_{Path(m).stem}" for _, t, m in rows],
@@ -213,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
         from hoflow.pipeline import Pipeline
         pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device,
                                         mano_dir=args.mano_dir)
-    done = write_outputs(pipe, requests, args.out, names=stems, **output_options(args))
+    done = write_outputs(pipe, requests, args.out, names=stems, **options)
     n = done.sequences
     refined = (f", refined in {done.refine_wall_seconds:.2f} s" if done.refined
                else " (raw, not refined)")

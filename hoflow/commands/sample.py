@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.checkpoint:
         raise InputError("--checkpoint", None, "a flow checkpoint (runs/flow/last.pt)")
+    options = output_options(args)     # (--refine-set is checked before the model loads)
     pairs = split_pairs(args.data, args.split)
     if not pairs:
         raise InputError(args.data, f"split {args.split!r}", "at least one sequence",
@@ -44,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     pairs = pairs[: args.max_pairs]
     pipe = Pipeline.from_pretrained(args.checkpoint, device=args.device, mano_dir=args.mano_dir)
     names = [f"{i:03d}_{slug(t)}_{o.name}" for i, (t, o) in enumerate(pairs)]
-    done = write_outputs(pipe, pairs, args.out, names=names, **output_options(args))
+    done = write_outputs(pipe, pairs, args.out, names=names, **options)
     _record_intents(done.files, args.data, args.split, len(pairs), args.num_samples)
     print(json.dumps({"sequences": done.sequences,
                       "seconds_per_sequence": done.seconds_per_sequence,

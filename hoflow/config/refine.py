@@ -104,6 +104,19 @@ class RefineConfig:
     # benchmarks/results/refine_heldout.md, fifth session)
     w_penetration: float = 60.0       # sum over hand vertices of relu(margin - d)^2
     w_contact: float = 10.0           # sum over the k closest region vertices of relu(d - m)^2
+    # on contact rows that are at most shallow_depth inside the object (their deepest watched
+    # vertex, at the last re-selection of the watched vertices), the contact weight is
+    # w_contact_shallow instead (None: w_contact everywhere, the default): a grip that is
+    # out of the object closes harder, a hand still deep inside is not held in by the pull.
+    # The CR-leaning choice, off by default: 30 on all 258 held-out raw samples raised CR_r
+    # 0.0194 -> 0.0233 (0.79x the ground truth's; held frames' median vertices within 4.5 mm
+    # 30 -> 37) at IV_r 0.174 -> 0.200, Phy 0.670 -> 0.682 (the ground truth's + 3.6), and
+    # +22 % CPU (more sequences deep enough for the second round); the demo's hard sample
+    # 0.49 -> 0.70 cm^3 (0.61-1.01 over 6 draws of 1e-6 m noise, against 0.49-0.73).
+    # w_contact 30 everywhere: CR_r 0.0243, but that sample 1.6-2.1 cm^3; shallow_depth 4 mm:
+    # 1.6-1.7 (benchmarks/results/refine_heldout.md, tenth session)
+    w_contact_shallow: float | None = None
+    shallow_depth: float = 0.002
     w_keep: float = 10.0              # sum over the kept contact vertices of relu(d - m')^2
     w_hand_hand: float = 30.0         # sum over vertices of relu(margin - capsule distance)^2
     w_velocity: float = 0.1           # |change of the correction between frames|^2
@@ -175,9 +188,10 @@ class RefineConfig:
                        minimum=0)
         check_positive(self, source, ("contact_vertices", "max_batch_frames", "sdf_max_points",
                                       "knot_frames"))
-        check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")]
+        check_positive(self, source, [n for n in self.__dataclass_fields__ if n.startswith("w_")
+                                      and n != "w_contact_shallow"]
                        + ["lr_final_fraction", "adam_beta1", "adam_eps", "adam_until",
-                          "extra_depth_sum", "step_bound_floor",
+                          "extra_depth_sum", "step_bound_floor", "shallow_depth",
                           "penetration_margin", "contact_margin", "hand_hand_margin",
                           "hold_padding"], minimum=0)
         for name in ("lr", "extra_lr_fraction", "adam_beta2", "penetration_band",
@@ -193,6 +207,9 @@ class RefineConfig:
         if self.keep_depth is not None and not -self.contact_reach < self.keep_depth < 1.0:
             raise InputError(source, "keep_depth", "None or metres in (-contact_reach, 1)",
                              got=self.keep_depth)
+        if self.w_contact_shallow is not None and not self.w_contact_shallow >= 0:
+            raise InputError(source, "w_contact_shallow", "None or a weight >= 0",
+                             got=self.w_contact_shallow)
         if not self.step_bound_until > 0:
             raise InputError(source, "step_bound_until", "a positive length in metres",
                              got=self.step_bound_until)

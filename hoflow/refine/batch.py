@@ -247,7 +247,7 @@ class Batch:
         touch = self.cfg.keep_depth is not None
         self.contact_rows = torch.cat([torch.nonzero((self.row_track == t) & (
             self.row_held | touch)).flatten() for t in range(len(self.tracks))])
-        self.pen, contact, dmin = select(self, params0, kp, self.obj_R0, self.obj_t0)
+        self.pen, contact, dmin, depth = select(self, params0, kp, self.obj_R0, self.obj_t0)
         keep = self.contact_rows[((dmin < self.cfg.contact_reach) & self.row_held[
             self.contact_rows]) | (touch & (dmin <= -(self.cfg.keep_depth or 0.0)))]
         self.contact_rows = keep
@@ -266,6 +266,7 @@ class Batch:
                                   self.obj_t0)
                 d0 = torch.where(self.contact.mask > 0, d0, torch.inf)
         self.row_contact_k = self._contact_counts(self.contact, d0)
+        self._contact_weights(depth)
         self.keep = self._kept_contact(self.contact, d0)
         self.hh = hand_hand_slots(self, params0, kp)
         self._reference(params0, R_w, pos)
@@ -283,6 +284,17 @@ class Batch:
         n = (d < cfg.contact_margin).sum(1)
         k[contact.rows] = n.clamp(cfg.contact_vertices, cfg.contact_vertices_max)
         return k
+
+    def _contact_weights(self, depth: Tensor) -> None:
+        """``row_contact_w`` (R,): the contact term's weight per row, ``w_contact``, or
+        ``w_contact_shallow`` on rows whose deepest vertex is at most ``shallow_depth`` inside
+        (``depth`` (R,) m, at the last selection: the weight is constant between two, as the
+        watched vertices are)."""
+        cfg = self.cfg
+        w = torch.full((self.num_rows,), cfg.w_contact, device=self.device)
+        if cfg.w_contact_shallow is not None:
+            w = torch.where(depth <= cfg.shallow_depth, cfg.w_contact_shallow, w)
+        self.row_contact_w = w
 
     def _kept_contact(self, contact: Slots, d: Tensor | None) -> Slots:
         """Of each contact row's watched region vertices at the generated pose (distances
@@ -320,7 +332,8 @@ class Batch:
         make the current pose the reference of :func:`skin_relative` (exact positions)."""
         with torch.no_grad():
             kp = self.keypoints(params, pos)
-            self.pen, self.contact, _ = select(self, params, kp, oR, ot)
+            self.pen, self.contact, _, depth = select(self, params, kp, oR, ot)
+            self._contact_weights(depth)
             if len(self.tracks) > len(self.seqs):   # two hands somewhere: they may have met
                 self.hh = hand_hand_slots(self, params, kp)
             self._reference(params, R_w, pos)

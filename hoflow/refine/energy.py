@@ -10,7 +10,9 @@ generated motion:
   rows, when set);
 * ``contact``      on held frames, for each hand within reach (and on any frame where the
   generated hand's regions reach ``d <= -keep_depth``): the ``k`` region vertices (pads,
-  palm) with the smallest ``d``, ``w_contact * sum relu(d - contact_margin)^2``; only the
+  palm) with the smallest ``d``, ``w * sum relu(d - contact_margin)^2`` (``w`` per row:
+  ``w_contact``, or ``w_contact_shallow`` on rows at most ``shallow_depth`` inside the
+  object at the last re-selection, :meth:`~hoflow.refine.batch.Batch.refresh`); only the
   closest few, so the grasp closes where it already nearly touches and is not flattened
   onto the surface (``k`` = ``contact_vertices``, or per row as many as the generated hand
   has within ``contact_margin``, up to ``contact_vertices_max``: a generated wrap grasp
@@ -345,7 +347,11 @@ def evaluate(b: Batch, x: Variables, cfg: RefineConfig, stats: bool = False,
             gi = g.gather(1, idx[..., None].expand(-1, -1, 3))
         pi = p.gather(1, idx[..., None].expand(-1, -1, 3))
         e = _hinge_energy(hinge, pi, gi)
-        out["contact"] = cfg.w_contact * _per_seq(e, b.row_seq.index_select(0, sl.rows), S)
+        if cfg.w_contact_shallow is None:       # one weight (summed first, as it always was)
+            out["contact"] = cfg.w_contact * _per_seq(e, b.row_seq.index_select(0, sl.rows), S)
+        else:
+            out["contact"] = _per_seq(e * b.row_contact_w.index_select(0, sl.rows),
+                                      b.row_seq.index_select(0, sl.rows), S)
     else:
         out["contact"] = zero
     if len(b.keep):     # the generated hand's own contact, kept within the margin

@@ -221,9 +221,10 @@ def _sdf(b, sl: Slots, X: Tensor, oR: Tensor, ot: Tensor) -> Tensor:
 
 
 def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
-           ) -> tuple[list[Slots], Slots, Tensor]:
+           ) -> tuple[list[Slots], Slots, Tensor, Tensor]:
     """Penetration slots (two: rows of even and of odd frames) and contact slots, both with
-    exact ``x_ref``, and the minimum region distance (Rc,) of each contact row, at the pose of
+    exact ``x_ref``, the minimum region distance (Rc,) of each contact row, and each row's
+    depth (R,) (metres: its deepest vertex inside the object, 0 when none is), at the pose of
     ``params`` / ``kp`` (R,21,3) and object poses ``oR`` (F,3,3), ``ot`` (F,3); no gradient.
 
     On a contact row the penetration band is widened by the row's region distance: the
@@ -265,12 +266,14 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
         band[rc] += dmin.clamp(0.0, cfg.contact_reach)
         r, v = torch.nonzero(lb < band[:, None], as_tuple=True)
         keep_r, keep_v, keep_x = [], [], []
+        depth = torch.zeros(b.num_rows, device=dev)
         for sl in make_slots(r, v, buckets=4, split_rows=True):
             if not len(sl):
                 continue
             b.fill(sl)
             x = skin_slots(b.kind, params, sl.rows, sl.weights, sl.base)
             d = _sdf(b, sl, x, oR, ot)
+            depth.scatter_reduce_(0, sl.rows, (torch.relu(-d) * sl.mask).amax(1), "amax")
             line, col = torch.nonzero((d < band[sl.rows][:, None]) & (sl.mask > 0),
                                       as_tuple=True)
             keep_r.append(sl.rows[line])
@@ -279,4 +282,4 @@ def select(b, params: Tensor, kp: Tensor, oR: Tensor, ot: Tensor
         pen = [_bones(b, b.fill(s_)) for s_ in make_slots(
             cat(keep_r, z), cat(keep_v, z), x=cat(keep_x, torch.zeros(0, 3, device=dev)),
             groups=b.row_frame % 2, split_rows=True)]
-        return pen, contact, dmin
+        return pen, contact, dmin, depth

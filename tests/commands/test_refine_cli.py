@@ -111,6 +111,34 @@ def test_refine_steps_sets_the_iterations(fake, box, tmp_path):
     assert seq.metadata["refine"]["iterations"] == 7
 
 
+def test_refine_set_passes_any_setting(fake, box, tmp_path):
+    from hoflow.config import RefineConfig
+
+    assert main(_gen(box, tmp_path / "o", "--refine-set", "w_contact_shallow=30",
+                     "--refine-set", "iterations=12", "--no-metrics")) == 0
+    (cfg, _, _), = fake.refine_calls
+    assert cfg == RefineConfig(w_contact_shallow=30.0, iterations=12)
+    seq = Sequence.load(tmp_path / "o" / "lift_the_box_box_0.npz")
+    assert seq.metadata["refine"]["w_contact_shallow"] == 30.0
+
+
+@pytest.mark.parametrize("command", ["generate", "demo"])
+@pytest.mark.parametrize("item, needle", [("nope=1", "nope"), ("iterations", "KEY=VALUE"),
+                                          ("w_contact_shallow=-3", "w_contact_shallow")])
+def test_bad_refine_set_is_one_line_error_before_the_model_loads(command, item, needle, box,
+                                                                 tmp_path, capsys, monkeypatch):
+    from hoflow.pipeline import Pipeline
+
+    def no_load(cls, *a, **k):
+        raise AssertionError("the model was loaded")
+    monkeypatch.setattr(Pipeline, "from_pretrained", classmethod(no_load))
+    base = {"generate": _gen(box, tmp_path / "o"),
+            "demo": ["demo", "--out", str(tmp_path / "o"), "--no-view"]}[command]
+    assert main(base + ["--refine-set", item]) != 0
+    _one_error_line(capsys, "--refine-set", needle)
+    assert not (tmp_path / "o").exists()
+
+
 def test_library_call_takes_refine_settings(box, tmp_path):
     from hoflow.config import RefineConfig
     from hoflow.errors import InputError
@@ -139,7 +167,8 @@ def test_library_call_takes_refine_settings(box, tmp_path):
     (["--refine-steps", "ten"], "argument --refine-steps: expected an integer"),
     (["--refine-steps", "2.5"], "argument --refine-steps: expected an integer"),
     (["--refine-steps", "99999999"], "argument --refine-steps: expected an integer between"),
-    (["--no-refine", "--refine-steps", "5"], "not allowed with argument --no-refine")])
+    (["--no-refine", "--refine-steps", "5"], "not allowed with argument --no-refine"),
+    (["--no-refine", "--refine-set", "lr=0.01"], "not allowed with argument --no-refine")])
 def test_bad_refine_options_are_one_line_errors(command, args, needle, box, tmp_path, capsys):
     base = {"generate": _gen(box, tmp_path / "o"), "demo": ["demo", "--out", str(tmp_path)],
             "sample": ["sample", "--data", str(tmp_path), "--out", str(tmp_path / "o"),

@@ -4,6 +4,7 @@ the refinement's own SDF lattice."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -377,3 +378,38 @@ def test_kept_contact_stays_near_the_surface(hand):
         assert d.min() > -0.001
         far[n] = d[:, reg][near].max()
     assert far[60] < 0.009 < 0.012 < far[0]
+
+
+@pytest.mark.parametrize("sink", [0.001, 0.003])
+def test_contact_weight_follows_the_depth_of_each_row(hand, resting_grasp, sink):
+    # w_contact_shallow applies on the contact rows at most shallow_depth (2 mm) inside the
+    # object, w_contact on deeper ones; the depth is the closed-form one of the sphere
+    from hoflow.refine.batch import Batch
+    from hoflow.refine.core import _rig, object_lattice
+    from hoflow.refine.energy import Variables, reselect
+    from hoflow.refine.sdf import SDFBank
+
+    seq, radius = resting_grasp
+    big = radius + 3e-4 + sink                       # the deepest vertex `sink` inside
+    seq = dataclasses.replace(seq, object=sphere(big))
+    depth = -sphere_distance(seq, hand, big).min(1)
+    assert depth == pytest.approx(sink, abs=1e-4)
+    cfg = RefineConfig(w_contact=10.0, w_contact_shallow=30.0, shallow_depth=0.002)
+    b = Batch([seq], {"right": _rig(hand, cfg, "cpu")}, {"right": hand},
+              SDFBank([object_lattice(seq.object, cfg)]), [0], cfg)
+    assert len(b.contact_rows) == FRAMES
+    want = 30.0 if sink <= 0.002 else 10.0
+    assert b.row_contact_w[b.contact_rows].tolist() == [want] * FRAMES
+    # the weight is chosen again at each re-selection: the hand moved 3 mm toward the
+    # sphere's centre is deeper than shallow_depth on every frame (closed form), and pulls
+    # with w_contact
+    x = Variables(b, False)
+    c = seq.object_pose[:, :3, 3]
+    v = hand_vertices(seq, hand)
+    u = c[0] - v[0].mean(0)
+    u = 3e-3 * u / np.linalg.norm(u)
+    assert (big - np.linalg.norm(v + u - c[:, None], axis=-1)).max(1).min() > 0.002
+    with torch.no_grad():        # (translation corrections in mm)
+        x.tr += torch.as_tensor(u * 1e3, dtype=torch.float32)
+    reselect(b, x)
+    assert b.row_contact_w[b.contact_rows].tolist() == [10.0] * FRAMES

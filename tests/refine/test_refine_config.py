@@ -28,7 +28,8 @@ def test_wrong_type_names_the_key():
 @pytest.mark.parametrize("change", [{"iterations": -1}, {"lr": 0.0}, {"w_contact": -1.0},
                                     {"optimizer": "sgd"}, {"adam_beta1": 1.0},
                                     {"contact_vertices": 0}, {"penetration_band": 0.0001},
-                                    {"step_bound_until": 0.0}, {"step_bound_floor": -1e-3}])
+                                    {"step_bound_until": 0.0}, {"step_bound_floor": -1e-3},
+                                    {"w_contact_shallow": -1.0}, {"shallow_depth": -1e-3}])
 def test_ranges_are_checked(change):
     with pytest.raises(InputError, match=next(iter(change))):
         RefineConfig.from_dict(change)
