@@ -113,8 +113,9 @@ class RefineConfig:
     # 30 -> 37) at IV_r 0.174 -> 0.200, Phy 0.670 -> 0.682 (the ground truth's + 3.6), and
     # +22 % CPU (more sequences deep enough for the second round); the demo's hard sample
     # 0.49 -> 0.70 cm^3 (0.61-1.01 over 6 draws of 1e-6 m noise, against 0.49-0.73).
-    # w_contact 30 everywhere: CR_r 0.0243, but that sample 1.6-2.1 cm^3; shallow_depth 4 mm:
-    # 1.6-1.7 (benchmarks/results/refine_heldout.md, tenth session)
+    # 40 reaches the issue's CR (0.0241, 0.81x) at IV_r 0.209, Phy 0.683, +27 % CPU, that
+    # sample 0.91 (up to 1.16). w_contact 30 everywhere: CR_r 0.0243, but that sample
+    # 1.6-2.1 cm^3; shallow_depth 4 mm: 1.6-1.7 (benchmarks/results/refine_heldout.md)
     w_contact_shallow: float | None = None
     shallow_depth: float = 0.002
     w_keep: float = 10.0              # sum over the kept contact vertices of relu(d - m')^2
