@@ -329,7 +329,8 @@ class Batch:
     def refresh(self, params: Tensor, R_w: Tensor, pos: Tensor, oR: Tensor, ot: Tensor) -> None:
         """At the current pose (``params`` from :func:`joint_params`, joints ``R_w`` / ``pos``,
         object poses ``oR`` / ``ot``): choose the watched vertices again (:func:`select`) and
-        make the current pose the reference of :func:`skin_relative` (exact positions)."""
+        the contact rows' weights (:meth:`_contact_weights`), and make the current pose the
+        reference of :func:`skin_relative` (exact positions)."""
         with torch.no_grad():
             kp = self.keypoints(params, pos)
             self.pen, self.contact, _, depth = select(self, params, kp, oR, ot)
