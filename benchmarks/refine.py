@@ -40,6 +40,7 @@ SETTINGS = {   # name -> RefineConfig overrides
     "adam+lbfgs, 40": {"iterations": 40, "lbfgs_steps": 6},
     "adam+lbfgs, 60": {"iterations": 60, "lbfgs_steps": 10},
     "adam, 30": {"optimizer": "adam"},
+    "w_contact_shallow 30 (the CR-leaning opt-in)": {"w_contact_shallow": 30.0},
     "default, cpu_workers 1 (one sequence at a time)": {"cpu_workers": 1},
     "previous default (lr 0.003, 12 contact vertices, 30)": {
         "lr": 0.003, "lbfgs_steps": 10, "w_penetration": 10.0, "w_hand_hand": 10.0,
@@ -137,7 +138,9 @@ def speed_table(seqs, hands, repeats):
 
 QUALITY = {"refined (default)": {},
            "refined (adam+lbfgs, 20)": SETTINGS["adam+lbfgs, 20"],
-           "refined (adam+lbfgs, 60)": SETTINGS["adam+lbfgs, 60"]}
+           "refined (adam+lbfgs, 60)": SETTINGS["adam+lbfgs, 60"],
+           "refined (w_contact_shallow 30)": SETTINGS[
+               "w_contact_shallow 30 (the CR-leaning opt-in)"]}
 
 
 def quality_tables(groups, demo, hands):
@@ -180,11 +183,15 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, default=4, help="samples per object (default 4)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--quick", action="store_true", help="2 objects x 2 samples, 1 repeat")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="timed runs per setting, the least kept (default 3; --quick: 1)")
+    p.add_argument("--quick", action="store_true",
+                   help="2 objects x 2 samples, 1 repeat unless --repeats says")
     args = p.parse_args(argv)
     if args.quick:
-        args.objects, args.samples, args.repeats = args.objects[:2], 2, 1
+        args.objects, args.samples = args.objects[:2], 2
+    if args.repeats is None:
+        args.repeats = 1 if args.quick else 3
     torch.set_num_threads(args.threads)
     from hoflow.config import RefineConfig
     from hoflow.hands import load_hand
