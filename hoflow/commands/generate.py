@@ -129,15 +129,15 @@ def output_options(args: argparse.Namespace) -> dict:
 
 def refine_option(args: argparse.Namespace):
     """``write_outputs``' ``refine`` from --no-refine / --refine-steps / --refine-set: False
-    (raw), True (the defaults) or the settings dict (``RefineConfig.from_dict``)."""
+    (raw), True (the defaults), the settings dict (``RefineConfig.from_dict``) or the
+    RefineConfig --refine-set describes (validated here, not parsed again later)."""
     if args.no_refine:
         return False
     if args.refine_set:     # checked here, before the model loads: one line naming the key
         from hoflow.utils.options import parse_key_values
 
-        settings = parse_key_values(args.refine_set, "--refine-set")
-        RefineConfig.from_dict(settings, source="--refine-set")
-        return settings
+        return RefineConfig.from_dict(parse_key_values(args.refine_set, "--refine-set"),
+                                      source="--refine-set")
     return True if args.refine_steps is None else {"iterations": args.refine_steps}
 
 
